@@ -1,0 +1,242 @@
+"""Boundary spheres: fixed, overlapping spheres centred on the nodes of a gmsh surface mesh.
+
+The mesh size is chosen so that each boundary sphere overlaps its nearest boundary neighbour
+at the target rate ``(ri + rj - dij) / (ri + rj)``; one or two corrective remeshes take the
+achieved median to within about 1 % of the target spacing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import gmsh_adapter
+from .errors import InputError
+from .geometry import Container, orient_outward
+
+# Median nearest-neighbour distance over mesh size for gmsh's Frontal-Delaunay triangles: the
+# first guess; the loop below measures and corrects it.
+_NN_PER_SIZE = 0.87
+_MAX_REMESH = 3
+_SPACING_TOLERANCE = 0.01
+
+
+@dataclass(frozen=True)
+class BoundarySpheres:
+    """The wall as spheres.
+
+    points: (m, 3) centres on the wall; radius: (m,); normal: (m, 3) outward unit normals
+    (angle-weighted mean of the adjacent triangles, so diagonal on edges and corners);
+    surface_tag: (m,) int32 surface entity of each node (the smallest adjacent tag on edges
+    and corners); physical_tag: (m,) int32 physical group of that surface, -1 where none;
+    triangles: (t, 3) outward-oriented surface triangles on the nodes; mesh_size: the gmsh
+    size used.
+    """
+
+    points: np.ndarray
+    radius: np.ndarray
+    normal: np.ndarray
+    surface_tag: np.ndarray
+    physical_tag: np.ndarray
+    triangles: np.ndarray
+    mesh_size: float
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def target_spacing(radius: float, overlap: float) -> float:
+    """Centre distance at which two spheres of ``radius`` overlap at rate ``overlap``."""
+    if not 0.0 < overlap < 1.0:
+        raise InputError(f"overlap rate must be in (0, 1), got {overlap}")
+    return 2.0 * radius * (1.0 - overlap)
+
+
+def estimate_count(container: Container, radius: float, overlap: float) -> int:
+    """Boundary sphere count expected for a triangulation with the target spacing."""
+    d = target_spacing(radius, overlap)
+    return int(container.surface_area / (np.sqrt(3.0) / 2.0 * d * d)) + 1
+
+
+def nearest_neighbour_distance(points: np.ndarray) -> np.ndarray:
+    """(m,) distance from each of the (m, 3) points to its nearest other point."""
+    if len(points) < 2:
+        return np.full(len(points), np.inf)
+    d, _ = cKDTree(points).query(points, k=2)
+    return d[:, 1]
+
+
+def overlap_statistics(points: np.ndarray, radius: np.ndarray) -> dict[str, float]:
+    """min / median / max of each sphere's overlap rate with its nearest neighbour."""
+    d, j = cKDTree(points).query(points, k=2)
+    rsum = radius + radius[j[:, 1]]
+    rate = (rsum - d[:, 1]) / rsum
+    return {"min": float(rate.min()), "median": float(np.median(rate)), "max": float(rate.max())}
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(m, 3) angle-weighted unit vertex normals of an oriented triangulation."""
+    c = points[triangles]
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    acc = np.zeros_like(points)
+    for k in range(3):
+        a = c[:, (k + 1) % 3] - c[:, k]
+        b = c[:, (k + 2) % 3] - c[:, k]
+        cosang = np.einsum("ij,ij->i", a, b) / np.maximum(
+            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300
+        )
+        w = np.arccos(np.clip(cosang, -1.0, 1.0))
+        for dim in range(3):
+            acc[:, dim] += np.bincount(triangles[:, k], weights=w * n[:, dim], minlength=len(points))
+    return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-300)
+
+
+def _node_surfaces(n_nodes: int, triangles: np.ndarray, tri_surface: np.ndarray) -> np.ndarray:
+    tags = np.full(n_nodes, np.iinfo(np.int32).max, dtype=np.int64)
+    np.minimum.at(tags, triangles.ravel(), np.repeat(tri_surface.astype(np.int64), 3))
+    return tags.astype(np.int32)
+
+
+def make_boundary(
+    container: Container, radius: float, overlap: float = 0.5, rng: np.random.Generator | None = None
+) -> BoundarySpheres:
+    """Place spheres of ``radius`` on the container's wall so that neighbours overlap at ``overlap``.
+
+    CAD models are remeshed by gmsh at the size that gives the target spacing. STL and
+    ``.msh`` surfaces, which gmsh can only remesh after a fragile reparametrisation, are
+    sampled directly instead (:func:`sample_surface`, using ``rng``).
+    """
+    d = target_spacing(radius, overlap)
+    if container.discrete:
+        return sample_surface(container, radius, d, rng if rng is not None else np.random.default_rng(0))
+    with gmsh_adapter.session():
+        gmsh_adapter.load(container.source, allow_shell=container.allow_shell)
+        walls = list(container.wall_surfaces)
+        size = d / _NN_PER_SIZE
+        for _ in range(_MAX_REMESH):
+            mesh = gmsh_adapter.mesh_surfaces(size, walls)
+            median = float(np.median(nearest_neighbour_distance(mesh.nodes)))
+            if abs(median / d - 1.0) < _SPACING_TOLERANCE:
+                break
+            size *= d / median
+    tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, container.contains, 0.3)
+    surface = _node_surfaces(len(mesh.nodes), tris, mesh.triangle_surface)
+    physical = np.array([container.surface_physical.get(int(s), -1) for s in surface], dtype=np.int32)
+    return BoundarySpheres(
+        points=mesh.nodes,
+        radius=np.full(len(mesh.nodes), float(radius)),
+        normal=vertex_normals(mesh.nodes, tris),
+        surface_tag=surface,
+        physical_tag=physical,
+        triangles=tris,
+        mesh_size=float(size),
+    )
+
+
+# Surface sampling: candidates per target-spacing squared of area, the dihedral angle that
+# makes an edge a feature, and the first guess of median spacing over exclusion distance.
+_CANDIDATES_PER_AREA = 10.0
+_FEATURE_ANGLE_DEG = 30.0
+_NN_PER_EXCLUSION = 1.15
+
+
+def _feature_edges(wall) -> tuple[np.ndarray, np.ndarray]:
+    """Feature edges (E, 2) of a closed oriented triangulation and their two triangles (E, 2)."""
+    t = wall.triangles
+    edges = t[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    owner = np.repeat(np.arange(len(t)), 3)
+    key = np.sort(edges, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, owner = key[order], owner[order]
+    first = np.flatnonzero(np.r_[True, np.any(key[1:] != key[:-1], axis=1)])
+    pair = np.stack([owner[first], owner[np.minimum(first + 1, len(owner) - 1)]], axis=1)
+    c = wall.corners
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    cosang = np.einsum("ij,ij->i", n[pair[:, 0]], n[pair[:, 1]])
+    sharp = (cosang < np.cos(np.radians(_FEATURE_ANGLE_DEG))) | (wall.surface[pair[:, 0]] != wall.surface[pair[:, 1]])
+    return key[first][sharp], pair[sharp]
+
+
+def _priority_independent_set(points: np.ndarray, priority: np.ndarray, delta: float) -> np.ndarray:
+    """Indices of a maximal set of points at least ``delta`` apart, preferring low priority.
+
+    Luby-style rounds: a live candidate is taken when it beats every live neighbour within
+    ``delta``; taken points and their neighbours leave the pool.
+    """
+    pairs = cKDTree(points).query_pairs(delta, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    alive = np.ones(len(points), dtype=bool)
+    taken = np.zeros(len(points), dtype=bool)
+    while alive.any():
+        live = alive[i] & alive[j]
+        best = np.full(len(points), np.inf)
+        np.minimum.at(best, i[live], priority[j[live]])
+        np.minimum.at(best, j[live], priority[i[live]])
+        win = alive & (priority < best)
+        taken |= win
+        alive &= ~win
+        gone = np.zeros(len(points), dtype=bool)
+        gone[i[win[j]]] = True
+        gone[j[win[i]]] = True
+        alive &= ~gone
+    return np.flatnonzero(taken)
+
+
+def sample_surface(container: Container, radius: float, spacing: float, rng: np.random.Generator) -> BoundarySpheres:
+    """Boundary spheres sampled on a triangulated wall at the target spacing.
+
+    Corners first, then points along feature edges (dihedral angle above 30 degrees), then
+    points on the faces are thinned to a minimum distance, which is rescaled until the
+    median nearest-neighbour distance meets ``spacing``.
+    """
+    wall = container.wall
+    v, c = wall.vertices, wall.corners
+    fn = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    area = 0.5 * np.linalg.norm(fn, axis=1)
+    fn /= np.maximum(2.0 * area[:, None], 1e-300)
+    edges, pair = _feature_edges(wall)
+    incidence = np.bincount(edges.ravel(), minlength=len(v))
+    corners = np.flatnonzero((incidence > 0) & (incidence != 2))
+    # candidates on feature edges, every spacing / 8
+    length = np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)
+    k = np.maximum(np.ceil(length / (spacing / 8.0)).astype(int), 1)
+    e_idx = np.repeat(np.arange(len(edges)), k)
+    frac = (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k) + 0.5) / np.repeat(k, k)
+    e_pts = v[edges[e_idx, 0]] + frac[:, None] * (v[edges[e_idx, 1]] - v[edges[e_idx, 0]])
+    e_nrm = fn[pair[e_idx, 0]] + fn[pair[e_idx, 1]]
+    e_tag = np.minimum(wall.surface[pair[e_idx, 0]], wall.surface[pair[e_idx, 1]])
+    # candidates on faces, area-weighted
+    m = rng.poisson(area * _CANDIDATES_PER_AREA / spacing**2)
+    f_idx = np.repeat(np.arange(len(area)), m)
+    a, b = rng.random((2, len(f_idx)))
+    flip = a + b > 1.0
+    a, b = np.where(flip, 1.0 - a, a), np.where(flip, 1.0 - b, b)
+    f_pts = c[f_idx, 0] + a[:, None] * (c[f_idx, 1] - c[f_idx, 0]) + b[:, None] * (c[f_idx, 2] - c[f_idx, 0])
+    vn = vertex_normals(v, wall.triangles)
+    v_tag = _node_surfaces(len(v), wall.triangles, wall.surface)
+    pts = np.concatenate([v[corners], e_pts, f_pts])
+    nrm = np.concatenate([vn[corners], e_nrm, fn[f_idx]])
+    tag = np.concatenate([v_tag[corners], e_tag, wall.surface[f_idx]]).astype(np.int32)
+    priority = np.concatenate([np.zeros(len(corners)), 1.0 + rng.random(len(e_pts)), 2.0 + rng.random(len(f_pts))])
+    delta = spacing / _NN_PER_EXCLUSION
+    for _ in range(_MAX_REMESH):
+        keep = _priority_independent_set(pts, priority, delta)
+        median = float(np.median(nearest_neighbour_distance(pts[keep])))
+        if abs(median / spacing - 1.0) < _SPACING_TOLERANCE:
+            break
+        delta *= spacing / median
+    nrm = nrm[keep] / np.maximum(np.linalg.norm(nrm[keep], axis=1, keepdims=True), 1e-300)
+    physical = np.array([container.surface_physical.get(int(s), -1) for s in tag[keep]], dtype=np.int32)
+    return BoundarySpheres(
+        points=pts[keep],
+        radius=np.full(len(keep), float(radius)),
+        normal=nrm,
+        surface_tag=tag[keep],
+        physical_tag=physical,
+        triangles=np.zeros((0, 3), dtype=np.int64),
+        mesh_size=float(delta),
+    )

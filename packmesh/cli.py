@@ -1,0 +1,210 @@
+"""Command line: ``packmesh pack`` and ``packmesh info``.
+
+Only this module turns packmesh exceptions into one-line messages and exit codes:
+1 for bad input or a failed run, 2 for usage errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import NoReturn, TextIO
+
+from . import __version__, export, geometry, pipeline
+from .errors import OutputError, PackmeshError
+from .packing import METHODS, PackingParameters
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error message."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be strictly between 0 and 1, got {text}")
+    return value
+
+
+class Progress:
+    """A one-line progress display on stderr: redrawn in place on a terminal, else a line every few seconds."""
+
+    def __init__(self, stream: TextIO, every: float = 5.0):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.every = 0.2 if self.tty else every
+        self.last = -math.inf
+        self.t0 = time.perf_counter()
+
+    def __call__(self, phase: str, iteration: int, molr: float, density: float) -> None:
+        now = time.perf_counter()
+        if now - self.last < self.every:
+            return
+        self.last = now
+        text = f"[{now - self.t0:7.1f} s] {phase:<13} iteration {iteration:>7}"
+        if not math.isnan(molr):
+            text += f"  molr {molr:9.3e}  density {density:.4f}"
+        if self.tty:
+            self.stream.write("\r" + text.ljust(78))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self.last > -math.inf:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="packmesh", description="Random close packing of spheres in any container.")
+    parser.add_argument("--version", action="version", version=f"packmesh {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("pack", help="pack a container with spheres and write the node cloud")
+    p.add_argument("geometry", help="a .geo, .step/.stp, .brep, .iges/.igs, .stl or .msh file")
+    size = p.add_mutually_exclusive_group(required=True)
+    size.add_argument("-n", type=_positive_int, help="number of internal spheres")
+    size.add_argument("--radius", type=_positive_float, help="target sphere radius instead of -n")
+    p.add_argument("-o", "--output", help="node cloud file: .vtu .vtk .xdmf .npz .csv")
+    p.add_argument("--overlap", type=_rate, default=0.5, help="boundary sphere overlap rate (default 0.5)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--method", choices=METHODS, default="fire", help="relaxation method (default fire)")
+    p.add_argument("--report", help="write the JSON report here")
+    p.add_argument("--volume", type=int, action="append", metavar="TAG", help="pack only this volume (repeatable)")
+    p.add_argument("--physical", action="append", metavar="TAG_OR_NAME", help="pack only this physical volume (repeatable)")
+    p.add_argument("--max-iterations", type=_positive_int, default=PackingParameters.max_iterations,
+                   help="stop after this many relaxation iterations (default %(default)s)")
+    p.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+
+    i = sub.add_parser("info", help="describe a geometry: volumes, groups, size, sphere counts")
+    i.add_argument("geometry")
+    i.add_argument("--spacing", type=_positive_float, action="append",
+                   help="sphere diameter to estimate the count for (repeatable)")
+    i.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
+    return parser
+
+
+def _summary(report: dict) -> str:
+    bulk = report["packing_density_bulk"]
+    rows = [
+        ("geometry", report["geometry"]),
+        ("spheres (internal / boundary)", f"{report['n_internal']} / {report['n_boundary']}"),
+        ("radius (internal / boundary)", f"{report['radius']:.6g} / {report['boundary_radius']:.6g}"),
+        ("packing density (envelope)", f"{report['packing_density']:.4f}"),
+        ("packing density (container)", f"{report['packing_density_container']:.4f}"),
+        ("packing density (bulk)", "n/a (too few spheres)" if bulk is None else f"{bulk:.4f}"),
+        ("mean coordination", f"{report['mean_coordination']:.3f}"),
+        ("rattlers (< 4 contacts)", f"{100 * report['rattler_fraction']:.1f} %"),
+        ("max overlap rate", f"{report['max_overlap_rate']:.2e}"),
+        ("boundary overlap min/median/max", "{min:.3f} / {median:.3f} / {max:.3f}".format(**report["boundary_overlap_rate"])),
+        ("centres outside", str(report["n_outside"])),
+        ("iterations", f"{report['iterations']} ({'converged' if report['converged'] else 'NOT converged'})"),
+        ("method / seed", f"{report['method']} / {report['seed']}"),
+        ("seconds", f"{report['seconds']:.1f}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _cmd_pack(args: argparse.Namespace) -> int:
+    if args.output:
+        export.check_writable(args.output)
+    if args.report:
+        _check_json(args.report)
+    progress = None if args.quiet else Progress(sys.stderr)
+    try:
+        result = pipeline.pack(
+            args.geometry,
+            args.n,
+            radius=args.radius,
+            overlap=args.overlap,
+            seed=args.seed,
+            method=args.method,
+            volumes=args.volume,
+            physical=args.physical,
+            allow_shell=args.allow_shell,
+            params=PackingParameters(max_iterations=args.max_iterations),
+            progress=progress,
+        )
+    finally:
+        if progress is not None:
+            progress.close()
+    if args.output:
+        result.write(args.output)
+    if args.report:
+        export.write_json(args.report, result.report)
+    print(_summary(result.report))
+    return 0
+
+
+def _check_json(path: str) -> None:
+    if not path.lower().endswith(".json"):
+        raise OutputError(f"{path}: the report is JSON; give a .json file name")
+    export.check_folder(path)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    c = geometry.load(args.geometry, allow_shell=args.allow_shell)
+    lo, hi = c.bbox
+    print(f"geometry        {c.source}")
+    print(f"volumes         {', '.join(map(str, c.volumes)) or '(surface mesh: one region)'}")
+    for dim, tag, name, ents in c.physical_groups:
+        kind = {0: "point", 1: "curve", 2: "surface", 3: "volume"}[dim]
+        print(f"physical        {kind} {tag} {name!r}: entities {', '.join(map(str, ents))}")
+    print(f"bounding box    [{lo[0]:.6g}, {lo[1]:.6g}, {lo[2]:.6g}] - [{hi[0]:.6g}, {hi[1]:.6g}, {hi[2]:.6g}]")
+    print(f"volume          {c.volume:.6g} ({c.volume_method})")
+    print(f"surface area    {c.surface_area:.6g}")
+    phi = PackingParameters.phi_estimate
+    spacings = args.spacing or [float(hi[k] - lo[k]) / d for k in (int((hi - lo).argmax()),) for d in (10, 20, 40)]
+    for s in spacings:
+        count = phi * c.volume / (math.pi / 6.0 * s**3)
+        print(f"spacing {s:<8.4g}n = {max(1, round(count))} spheres (density {phi})")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (so tests can call it in-process)."""
+    args = _parser().parse_args(argv)
+    try:
+        return {"pack": _cmd_pack, "info": _cmd_info}[args.command](args)
+    except PackmeshError as exc:
+        print(f"packmesh: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("packmesh: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

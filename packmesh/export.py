@@ -1,0 +1,156 @@
+"""Writers for node clouds, one per format behind a small registry keyed by file suffix.
+
+Every writer goes to a temporary file beside the target that is renamed into place only once
+it is complete, so a failed run never leaves a partial output file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import meshio
+import numpy as np
+
+from .errors import OutputError
+
+FIELDS = ("points", "radius", "kind", "normal", "surface_tag", "physical_tag")
+# npz members get this fixed timestamp so that the same packing gives the same bytes.
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+Writer = Callable[[Path, dict[str, np.ndarray]], None]
+_WRITERS: dict[str, Writer] = {}
+
+
+def register(*suffixes: str) -> Callable[[Writer], Writer]:
+    def deco(fn: Writer) -> Writer:
+        for s in suffixes:
+            _WRITERS[s] = fn
+        return fn
+
+    return deco
+
+
+def suffixes() -> list[str]:
+    return sorted(_WRITERS)
+
+
+def writer_for(path: str | Path) -> Writer:
+    suffix = Path(path).suffix.lower()
+    if suffix not in _WRITERS:
+        raise OutputError(f"{path}: unknown output format '{suffix}' (use one of {', '.join(suffixes())})")
+    return _WRITERS[suffix]
+
+
+def check_writable(path: str | Path) -> None:
+    """Fail early, before any packing, if ``path`` has no writer or its folder cannot be written."""
+    writer_for(path)
+    check_folder(path)
+
+
+def check_folder(path: str | Path) -> None:
+    """Fail early if the file ``path`` could not be created."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(f"{path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"{path}: folder {parent} is not writable")
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path with the same suffix beside ``path``, renamed onto it on success."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=parent)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror})") from exc
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror})") from exc
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write(path: str | Path, cloud: dict[str, np.ndarray]) -> None:
+    """Write a node cloud (arrays named as in ``FIELDS``) to ``path``, format by suffix."""
+    writer = writer_for(path)
+    with atomic_path(path) as tmp:
+        writer(tmp, cloud)
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+@register(".npz")
+def _write_npz(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in FIELDS:
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(cloud[name]), allow_pickle=False)
+            zf.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH), buf.getvalue())
+
+
+@register(".csv")
+def _write_csv(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    p, nrm = cloud["points"], cloud["normal"]
+    cols = [p[:, 0], p[:, 1], p[:, 2], cloud["radius"], cloud["kind"], nrm[:, 0], nrm[:, 1], nrm[:, 2],
+            cloud["surface_tag"], cloud["physical_tag"]]
+    fmt = ["%.17g"] * 4 + ["%d"] + ["%.17g"] * 3 + ["%d", "%d"]
+    np.savetxt(path, np.column_stack(cols), delimiter=",", fmt=fmt,
+               header="x,y,z,radius,kind,nx,ny,nz,surface_tag,physical_tag", comments="")
+
+
+def to_meshio(cloud: dict[str, np.ndarray]) -> meshio.Mesh:
+    """The cloud as a meshio point cloud: one vertex cell per node, the arrays as point data."""
+    n = len(cloud["points"])
+    return meshio.Mesh(
+        cloud["points"],
+        [("vertex", np.arange(n, dtype=np.int64).reshape(-1, 1))],
+        point_data={
+            "radius": cloud["radius"],
+            "kind": cloud["kind"].astype(np.int32),
+            "normal": cloud["normal"],
+            "surface_tag": cloud["surface_tag"],
+            "physical_tag": cloud["physical_tag"],
+        },
+    )
+
+
+@register(".vtu")
+def _write_vtu(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    meshio.write(path, to_meshio(cloud), file_format="vtu")
+
+
+@register(".vtk")
+def _write_vtk(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    meshio.write(path, to_meshio(cloud), file_format="vtk", binary=True)
+
+
+@register(".xdmf")
+def _write_xdmf(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    # XML data keeps everything in the one file (no .h5 beside it that the rename would orphan).
+    meshio.xdmf.write(path, to_meshio(cloud), data_format="XML")
+
+
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a packmesh ``.npz`` node cloud back into a dict of arrays."""
+    with np.load(path, allow_pickle=False) as data:
+        return {name: data[name] for name in FIELDS}

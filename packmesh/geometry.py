@@ -1,0 +1,349 @@
+"""The container: a closed, outward-oriented triangulated wall, its volume, and an inside test.
+
+The wall comes from gmsh (a fine reference mesh of a CAD model, or the triangles of an STL /
+``.msh`` file). The inside test casts a ray along +z from every query point and sums the signed
+crossings (the winding number), with a tie rule that makes shared edges count exactly once, so
+it is exact for points off the wall, needs no orientation tricks, and handles non-convex
+shapes, cavities and several volumes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import gmsh_adapter
+from .errors import GeometryError, InputError
+
+# Reference-mesh resolution: elements per 2*pi of curvature, and the coarsest size as a
+# fraction of the bounding-box diagonal. 48 per turn keeps the faceting error of curved walls
+# (relative volume error ~ (2 pi / 48)^2 / 6 on a cylinder) near 0.3 %.
+_CURVATURE_ELEMENTS = 48
+_MAX_SIZE_FRACTION = 1.0 / 40.0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """An outward-oriented closed triangulation.
+
+    vertices: (V, 3) float64; triangles: (T, 3) int64, counter-clockwise seen from outside;
+    surface: (T,) int32 surface entity tag of each triangle.
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    surface: np.ndarray
+
+    @property
+    def corners(self) -> np.ndarray:
+        """(T, 3, 3) the triangle corner coordinates."""
+        return self.vertices[self.triangles]
+
+    def area(self) -> float:
+        c = self.corners
+        return float(0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1).sum())
+
+    def enclosed_volume(self) -> float:
+        """Volume enclosed by the oriented wall (divergence theorem)."""
+        c = self.corners
+        return float(np.einsum("ij,ij->i", c[:, 0], np.cross(c[:, 1], c[:, 2])).sum() / 6.0)
+
+
+@dataclass(frozen=True)
+class Container:
+    """A region to pack, as loaded from a geometry file.
+
+    ``volume`` is the exact OpenCASCADE volume where the kernel reports one, else the
+    volume enclosed by the reference wall (``volume_method`` says which). ``wall_surfaces``
+    are the surface tags that bound the selected volumes; ``surface_physical`` maps a
+    surface tag to its physical group tag.
+    """
+
+    source: Path
+    wall: Wall
+    volume: float
+    volume_method: str
+    volumes: tuple[int, ...]
+    wall_surfaces: tuple[int, ...]
+    surface_physical: dict[int, int]
+    physical_groups: list[tuple[int, int, str, tuple[int, ...]]]
+    discrete: bool
+    allow_shell: bool = False
+    _locator: _RayLocator | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def bbox(self) -> np.ndarray:
+        """(2, 3) lower and upper corner of the wall's bounding box."""
+        return np.stack([self.wall.vertices.min(0), self.wall.vertices.max(0)])
+
+    @property
+    def surface_area(self) -> float:
+        return self.wall.area()
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(M,) bool: whether each of the (M, 3) points lies inside the container."""
+        assert self._locator is not None
+        return self._locator.winding(np.asarray(points, dtype=float)) > 0
+
+
+def _generic_rotation() -> np.ndarray:
+    """A fixed rotation with irrational angles: rays along its z axis almost never pass exactly
+    through the vertices or edges of human-made models (pole vertices, axis-aligned grids),
+    where floating-point edge tests could disagree."""
+    a, b, c = 0.5 * (np.sqrt(5.0) - 1.0), np.sqrt(2.0) - 1.0, np.pi / 7.0
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    ry = np.array([[np.cos(c), 0, np.sin(c)], [0, 1, 0], [-np.sin(c), 0, np.cos(c)]])
+    return rz @ rx @ ry
+
+
+_ROTATION = _generic_rotation()
+
+
+class _RayLocator:
+    """Counts signed crossings of rays with a triangulation, vectorised over points.
+
+    Rays run along the z axis of a fixed generic rotation. Triangles are binned on a uniform
+    grid of the rotated xy plane by their bounding boxes; each point is tested only against
+    the triangles of its cell.
+    """
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, signed: bool = True):
+        vertices = vertices @ _ROTATION.T
+        c = vertices[triangles]
+        area2 = (c[:, 1, 0] - c[:, 0, 0]) * (c[:, 2, 1] - c[:, 0, 1]) - (c[:, 1, 1] - c[:, 0, 1]) * (
+            c[:, 2, 0] - c[:, 0, 0]
+        )
+        keep = area2 != 0.0  # vertical triangles cannot be crossed by a vertical ray
+        self.v = vertices
+        self.t = triangles[keep]
+        self.sign = np.sign(area2[keep]).astype(np.int8)
+        # what a crossing adds: its orientation for the winding number, 1 for parity
+        self.weight = self.sign.astype(float) if signed else np.ones(len(self.sign))
+        lo = c[keep, :, :2].min(1)
+        hi = c[keep, :, :2].max(1)
+        xy_lo = vertices[:, :2].min(0)
+        xy_hi = vertices[:, :2].max(0)
+        span = np.maximum(xy_hi - xy_lo, 1e-300)
+        ncell = max(1, int(np.sqrt(max(len(self.t), 1) / 2.0)))
+        self.origin = xy_lo
+        self.cell = span / ncell
+        self.ncell = ncell
+        ilo = self._cell_index(lo)
+        ihi = self._cell_index(hi)
+        nx = ihi[:, 0] - ilo[:, 0] + 1
+        ny = ihi[:, 1] - ilo[:, 1] + 1
+        counts = nx * ny
+        tri = np.repeat(np.arange(len(self.t)), counts)
+        offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        cx = ilo[tri, 0] + offset % nx[tri]
+        cy = ilo[tri, 1] + offset // nx[tri]
+        cell_id = cx * ncell + cy
+        order = np.argsort(cell_id, kind="stable")
+        self.cell_tris = tri[order]
+        self.cell_start = np.searchsorted(cell_id[order], np.arange(ncell * ncell + 1))
+
+    def _cell_index(self, xy: np.ndarray) -> np.ndarray:
+        return np.clip(((xy - self.origin) / self.cell).astype(np.int64), 0, self.ncell - 1)
+
+    def winding(self, points: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
+        """(M,) int32 winding number of every point of the (M, 3) array."""
+        out = np.zeros(len(points), dtype=np.int32)
+        points = points @ _ROTATION.T
+        xy = points[:, :2]
+        inside_box = np.all((xy >= self.origin) & (xy <= self.origin + self.cell * self.ncell), axis=1)
+        idx = np.flatnonzero(inside_box)
+        if len(idx) == 0 or len(self.t) == 0:
+            return out
+        ci = self._cell_index(xy[idx])
+        cid = ci[:, 0] * self.ncell + ci[:, 1]
+        start = self.cell_start[cid]
+        count = self.cell_start[cid + 1] - start
+        # chunks of points whose candidate pairs fit in about ``chunk``
+        cum = np.cumsum(count)
+        cuts = np.searchsorted(cum, np.arange(chunk, cum[-1], chunk), side="right")
+        edges = np.unique(np.concatenate([[0], cuts, [len(idx)]]))
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            out[idx[lo:hi]] = self._winding_chunk(points[idx[lo:hi]], start[lo:hi], count[lo:hi])
+        return out
+
+    def _winding_chunk(self, p: np.ndarray, start: np.ndarray, count: np.ndarray) -> np.ndarray:
+        total = int(count.sum())
+        if total == 0:
+            return np.zeros(len(p), dtype=np.int32)
+        pi = np.repeat(np.arange(len(p)), count)
+        offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+        ti = self.cell_tris[np.repeat(start, count) + offset]
+        tri = self.t[ti]
+        px, py = p[pi, 0], p[pi, 1]
+        e = []
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            ia, ib = tri[:, a], tri[:, b]
+            swap = ia > ib
+            lo_ = np.where(swap, ib, ia)
+            hi_ = np.where(swap, ia, ib)
+            u, w = self.v[lo_], self.v[hi_]
+            dx, dy = w[:, 0] - u[:, 0], w[:, 1] - u[:, 1]
+            val = dx * (py - u[:, 1]) - dy * (px - u[:, 0])
+            # on an edge, the canonical direction decides, so neighbours agree exactly
+            tie = np.where((dx > 0) | ((dx == 0) & (dy > 0)), 1.0, -1.0)
+            val = np.where(val == 0.0, tie * np.finfo(float).tiny, val)
+            e.append(np.where(swap, -val, val))
+        s = self.sign[ti]
+        hit = ((e[0] > 0) & (e[1] > 0) & (e[2] > 0) & (s > 0)) | ((e[0] < 0) & (e[1] < 0) & (e[2] < 0) & (s < 0))
+        if not hit.any():
+            return np.zeros(len(p), dtype=np.int32)
+        k = np.flatnonzero(hit)
+        tri_k = tri[k]
+        z = self.v[tri_k, 2]
+        w0, w1, w2 = e[1][k], e[2][k], e[0][k]  # e_ab weighs c, e_bc weighs a, e_ca weighs b
+        zc = (w0 * z[:, 0] + w1 * z[:, 1] + w2 * z[:, 2]) / (w0 + w1 + w2)
+        above = zc > p[pi[k], 2]
+        return np.bincount(pi[k][above], weights=self.weight[ti[k][above]], minlength=len(p)).astype(np.int32)
+
+
+def parity_inside(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Inside test by crossing parity: needs no orientation, only a closed surface."""
+    return _RayLocator(vertices, triangles, signed=False).winding(points) % 2 == 1
+
+
+def check_closed(triangles: np.ndarray, where: str) -> None:
+    """Raise GeometryError unless every edge is shared by an even, non-zero number of triangles."""
+    if len(triangles) == 0:
+        raise GeometryError(f"{where}: no closed volume (no surface triangles)")
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    open_edges = int(np.count_nonzero(counts % 2))
+    if open_edges:
+        raise GeometryError(f"{where}: the surface is not closed ({open_edges} open edges), so it bounds no volume")
+
+
+def orient_outward(
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    groups: np.ndarray,
+    is_inside,
+    offset_factor: float,
+) -> np.ndarray:
+    """Flip each group of triangles so that its normals point out of the container.
+
+    For each triangle, points a small step either side of its centroid are tested with
+    ``is_inside``; each group is flipped by majority vote of its unambiguous triangles.
+    Returns the (T, 3) oriented triangles.
+    """
+    c = vertices[triangles]
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 0
+    unit = np.zeros_like(n)
+    unit[ok] = n[ok] / norm[ok, None]
+    step = offset_factor * np.sqrt(0.5 * norm)[:, None]
+    centre = c.mean(1)
+    plus = is_inside(centre + step * unit)
+    minus = is_inside(centre - step * unit)
+    vote = np.where(plus & ~minus, -1, np.where(minus & ~plus, 1, 0))
+    group_ids, inverse = np.unique(groups, return_inverse=True)
+    score = np.bincount(inverse, weights=vote, minlength=len(group_ids))
+    flip = (score < 0)[inverse]
+    out = triangles.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out
+
+
+def _select_volumes(info: gmsh_adapter.ModelInfo, volumes, physical, where: str) -> tuple[int, ...]:
+    if not info.volumes:
+        raise GeometryError(f"{where}: no closed volume in the model (is it 2D only?)")
+    chosen: set[int] = set()
+    for v in volumes or ():
+        if int(v) not in info.volumes:
+            raise InputError(f"{where}: no volume with tag {v} (volumes: {sorted(info.volumes)})")
+        chosen.add(int(v))
+    for ph in physical or ():
+        matches = [g for g in info.physical_groups if g[0] == 3 and (str(g[1]) == str(ph) or g[2] == str(ph))]
+        if not matches:
+            names = [g[2] or str(g[1]) for g in info.physical_groups if g[0] == 3]
+            raise InputError(f"{where}: no physical volume '{ph}' (physical volumes: {names or 'none'})")
+        for g in matches:
+            chosen.update(g[3])
+    return tuple(sorted(chosen or info.volumes))
+
+
+def _surface_physical(info: gmsh_adapter.ModelInfo) -> dict[int, int]:
+    mapping: dict[int, int] = {}
+    for dim, tag, _, ents in sorted(info.physical_groups):
+        if dim == 2:
+            for s in ents:
+                mapping.setdefault(int(s), int(tag))
+    return mapping
+
+
+def wall_surfaces(info: gmsh_adapter.ModelInfo, selected: tuple[int, ...]) -> list[int]:
+    """Surfaces that bound exactly one selected volume: faces shared by two selected volumes are not walls."""
+    sel = set(selected)
+    return [s for s, vols in info.surface_volumes.items() if sum(v in sel for v in vols) == 1]
+
+
+def load(
+    path: str | Path,
+    volumes: list[int] | None = None,
+    physical: list[str] | None = None,
+    allow_shell: bool = False,
+) -> Container:
+    """Load a geometry file as a :class:`Container`.
+
+    Accepts ``.geo`` (built-in or OpenCASCADE), ``.step``/``.stp``, ``.brep``,
+    ``.iges``/``.igs``, ``.stl`` and ``.msh``. ``volumes`` (tags) and ``physical`` (physical
+    volume tags or names) select part of a multi-volume model; by default the container is
+    the union of all volumes. Raises GeometryError / InputError with the file named.
+    """
+    path = Path(path)
+    with gmsh_adapter.session():
+        info = gmsh_adapter.load(path, allow_shell)
+        if info.discrete:
+            if volumes or physical:
+                raise InputError(f"{path}: --volume/--physical need a CAD model; a surface mesh has one region")
+            mesh = gmsh_adapter.current_triangles()
+            selected: tuple[int, ...] = ()
+            walls = sorted(set(mesh.triangle_surface.tolist()))
+            groups: list = []
+        else:
+            selected = _select_volumes(info, volumes, physical, str(path))
+            walls = wall_surfaces(info, selected)
+            diag = float(np.linalg.norm(info.bbox[1] - info.bbox[0]))
+            mesh = gmsh_adapter.mesh_surfaces(
+                diag * _MAX_SIZE_FRACTION, walls, curvature=_CURVATURE_ELEMENTS, size_min=diag * 1e-4
+            )
+            groups = info.physical_groups
+    check_closed(mesh.triangles, str(path))
+    wall = _oriented_wall(mesh)
+    occ = [info.occ_volume.get(v) for v in selected]
+    if selected and all(x is not None for x in occ):
+        volume, method = float(sum(occ)), "opencascade"
+    else:
+        volume, method = wall.enclosed_volume(), "surface mesh"
+    if not volume > 0:
+        raise GeometryError(f"{path}: the surface encloses no volume")
+    container = Container(
+        source=path,
+        wall=wall,
+        volume=volume,
+        volume_method=method,
+        volumes=selected,
+        wall_surfaces=tuple(walls),
+        surface_physical=_surface_physical(info),
+        physical_groups=groups,
+        discrete=info.discrete,
+        allow_shell=allow_shell,
+    )
+    object.__setattr__(container, "_locator", _RayLocator(wall.vertices, wall.triangles))
+    return container
+
+
+def _oriented_wall(mesh: gmsh_adapter.SurfaceMesh) -> Wall:
+    def inside(p: np.ndarray) -> np.ndarray:
+        return parity_inside(mesh.nodes, mesh.triangles, p)
+
+    tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, inside, 0.05)
+    return Wall(mesh.nodes, tris, mesh.triangle_surface)

@@ -1,0 +1,150 @@
+"""Numbers that describe a packing: densities, contacts, coordination, overlaps.
+
+Volumes of regions that have no closed form (the inside of the boundary spheres' inner
+envelope, the bulk region far from the walls) are measured on a regular lattice of sample
+points inside the container, scaled by the container volume.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .geometry import Container
+
+# Golden-ratio offsets keep the sample lattice from lining up with axis-aligned walls.
+_LATTICE_SHIFT = np.array([0.618034, 0.381966, 0.236068])
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """Sample points of a regular lattice that lie inside a container.
+
+    points: (K, 3); weight: container volume per point, so a sum over points of an
+    indicator times ``weight`` estimates the volume of that region.
+    """
+
+    points: np.ndarray
+    weight: float
+
+    @classmethod
+    def inside(cls, container: Container, count: int) -> Lattice:
+        lo, hi = container.bbox
+        span = hi - lo
+        h = (float(np.prod(span)) / count) ** (1.0 / 3.0)
+        axes = [lo[k] + h * (np.arange(int(span[k] / h) + 1) + _LATTICE_SHIFT[k]) for k in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        grid = grid[np.all(grid < hi, axis=1)]
+        pts = grid[container.contains(grid)]
+        return cls(pts, container.volume / max(len(pts), 1))
+
+
+def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, k: int = 4) -> np.ndarray:
+    """(K,) bool: whether each point lies inside one of the spheres (its ``k`` nearest centres checked)."""
+    if len(centres) == 0:
+        return np.zeros(len(points), dtype=bool)
+    k = min(k, len(centres))
+    d, j = cKDTree(centres).query(points, k=k, distance_upper_bound=float(radius.max()))
+    d, j = d.reshape(len(points), k), j.reshape(len(points), k)
+    ok = j < len(centres)
+    rj = np.where(ok, radius[np.minimum(j, len(centres) - 1)], 0.0)
+    return np.any(ok & (d < rj), axis=1)
+
+
+def envelope_volume(lattice: Lattice, boundary_points: np.ndarray, boundary_radius: np.ndarray) -> float:
+    """Volume of the container not covered by boundary spheres: the paper's hatched region.
+
+    At overlap rates of about 0.2 and above the boundary spheres leave no hole in the wall
+    layer, so this is exactly the region enclosed by their inner envelope.
+    """
+    free = ~covered(lattice.points, boundary_points, boundary_radius)
+    return float(np.count_nonzero(free) * lattice.weight)
+
+
+def wall_distance(points: np.ndarray, boundary_points: np.ndarray) -> np.ndarray:
+    """(K,) distance to the wall, measured to the nearest boundary sphere centre."""
+    d, _ = cKDTree(boundary_points).query(points, k=1)
+    return d
+
+
+def bulk_density(
+    lattice: Lattice,
+    centres: np.ndarray,
+    radius: np.ndarray,
+    boundary_points: np.ndarray,
+    diameters: float = 3.0,
+    min_samples: int = 2000,
+) -> tuple[float | None, float]:
+    """Solid fraction of the region more than ``diameters`` mean diameters from every wall.
+
+    Returns (density or None where the region has fewer than ``min_samples`` lattice points,
+    region volume).
+    """
+    far = wall_distance(lattice.points, boundary_points) > diameters * 2.0 * float(radius.mean())
+    region = lattice.points[far]
+    volume = float(len(region) * lattice.weight)
+    if len(region) < min_samples:
+        return None, volume
+    return float(np.count_nonzero(covered(region, centres, radius)) / len(region)), volume
+
+
+def contacts(
+    centres: np.ndarray,
+    radius: np.ndarray,
+    boundary_points: np.ndarray,
+    boundary_radius: np.ndarray,
+    tol: float = 2.0e-3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Contact pairs: a gap below ``tol * (ri + rj)`` (overlaps included).
+
+    Returns (internal pairs (P, 2), internal-boundary pairs (Q, 2) with the internal index
+    first).
+    """
+    reach = (1.0 + tol) * 2.0 * float(radius.max())
+    tree = cKDTree(centres)
+    pairs = tree.query_pairs(reach, output_type="ndarray")
+    d = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+    pairs = pairs[d < (1.0 + tol) * (radius[pairs[:, 0]] + radius[pairs[:, 1]])]
+    if len(boundary_points):
+        m = tree.sparse_distance_matrix(
+            cKDTree(boundary_points), (1.0 + tol) * (float(radius.max()) + float(boundary_radius.max())),
+            output_type="ndarray",
+        )
+        keep = m["v"] < (1.0 + tol) * (radius[m["i"]] + boundary_radius[m["j"]])
+        bpairs = np.stack([m["i"][keep], m["j"][keep]], axis=1)
+    else:
+        bpairs = np.zeros((0, 2), dtype=np.intp)
+    return pairs, bpairs
+
+
+def coordination_numbers(n: int, pairs: np.ndarray, bpairs: np.ndarray) -> np.ndarray:
+    """(n,) contacts of every internal sphere, boundary contacts included."""
+    return (
+        np.bincount(pairs[:, 0], minlength=n)
+        + np.bincount(pairs[:, 1], minlength=n)
+        + np.bincount(bpairs[:, 0], minlength=n)
+    )
+
+
+def max_overlap_rate(
+    centres: np.ndarray, radius: np.ndarray, boundary_points: np.ndarray, boundary_radius: np.ndarray
+) -> float:
+    """Largest ``(ri + rj - dij) / (ri + rj)`` over internal-internal and internal-boundary pairs."""
+    pairs, bpairs = contacts(centres, radius, boundary_points, boundary_radius, tol=0.0)
+    worst = 0.0
+    if len(pairs):
+        rs = radius[pairs[:, 0]] + radius[pairs[:, 1]]
+        d = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+        worst = max(worst, float(np.max((rs - d) / rs)))
+    if len(bpairs):
+        rs = radius[bpairs[:, 0]] + boundary_radius[bpairs[:, 1]]
+        d = np.linalg.norm(centres[bpairs[:, 0]] - boundary_points[bpairs[:, 1]], axis=1)
+        worst = max(worst, float(np.max((rs - d) / rs)))
+    return worst
+
+
+def sphere_volume(radius: np.ndarray) -> float:
+    return float(4.0 / 3.0 * math.pi * np.sum(radius**3))

@@ -1,0 +1,453 @@
+"""The packing engine: pre-expansion, then relaxation alternating with shrinking.
+
+Two ways to relax between shrink steps, both driven by the same overlap kernel:
+
+``paper``
+    Li, Zhao & Liu's relaxation (eqs. 2-3): every internal sphere moves, all at once, to the
+    mean of the positions at which it would just touch each sphere it overlaps. Eq. 3 as
+    printed moves sphere i *towards* j; the intended move, used here, is
+    ``R_ij = R_j + (R_i - R_j) (r_i + r_j) / d_ij``. Between shrink steps it relaxes until the
+    largest overlap stops falling by more than ``stall_rate`` per iteration.
+``fire``
+    The relaxation move is a (preconditioned) gradient step of the harmonic overlap energy
+    ``E = 1/2 sum_ij max(0, r_i + r_j - d_ij)^2``. FIRE (Bitzek et al. 2006) minimises the same
+    energy with inertia and an adaptive time step, so far fewer iterations reach the relaxed
+    state; it shrinks with a larger factor ``fire_beta`` once the forces have settled.
+
+Neighbour lists are Verlet lists with a skin, rebuilt only when some sphere has moved (or
+grown) by more than half the skin; forces are accumulated with ``np.bincount``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import InputError
+
+METHODS = ("fire", "paper")
+
+Progress = Callable[[str, int, float, float], None]
+
+
+@dataclass(frozen=True)
+class PackingParameters:
+    """Every constant of the method; the defaults are the paper's where it gives one.
+
+    phi_estimate: phi of eq. 5 for the radius estimate; initial_radius_factor: start radius
+    over the eq. 5 radius; growth: numerator of eq. 1; phi0: pre-expansion target density
+    (the paper's definition); beta: shrink factor of eq. 4 (``paper``); molr_tol: stop when
+    the largest overlap rate is below it; contact_tol: a gap below this fraction of
+    ``ri + rj`` is a contact; relax_per_expansion: relaxation iterations after each growth
+    step; stall_rate: ``paper`` shrinks once molr falls by less than this fraction per
+    iteration; fire_beta: shrink factor of eq. 4 for ``fire``; fire_force_tol: ``fire``
+    shrinks once the largest force is below this fraction of the largest overlap;
+    max_relax_per_shrink: cap on iterations between shrink steps; max_iterations: cap on
+    the whole run; skin: Verlet skin as a fraction of the radius.
+    """
+
+    method: str = "fire"
+    phi_estimate: float = 0.64
+    initial_radius_factor: float = 0.1
+    growth: float = 0.2
+    phi0: float = 0.68
+    beta: float = 0.015
+    molr_tol: float = 2.0e-4
+    contact_tol: float = 2.0e-3
+    relax_per_expansion: int = 20
+    stall_rate: float = 1.0e-4
+    fire_beta: float = 0.3
+    fire_force_tol: float = 0.02
+    max_relax_per_shrink: int = 2000
+    max_iterations: int = 200_000
+    skin: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"unknown method '{self.method}' (use one of {', '.join(METHODS)})")
+        for name in ("phi_estimate", "initial_radius_factor", "growth", "phi0", "beta", "molr_tol",
+                     "contact_tol", "stall_rate", "fire_beta", "fire_force_tol", "skin"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"parameter {name} must be positive, got {getattr(self, name)}")
+        if self.relax_per_expansion < 1 or self.max_relax_per_shrink < 1 or self.max_iterations < 1:
+            raise InputError("iteration counts must be at least 1")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class EngineResult:
+    """Output of :func:`relax_and_shrink`.
+
+    positions: (n, 3) internal centres; radius: (n,) internal radii; iterations: relaxation
+    iterations in all; phase_iterations: per phase; converged: molr < molr_tol reached;
+    molr: final largest overlap rate; shrink_steps: number of eq. 4 steps; wall_returns:
+    times a sphere that crossed the wall was put back.
+    """
+
+    positions: np.ndarray
+    radius: np.ndarray
+    iterations: int
+    phase_iterations: dict[str, int]
+    converged: bool
+    molr: float
+    shrink_steps: int
+    wall_returns: int = 0
+    history: list[tuple[int, float, float]] = field(default_factory=list)
+
+
+def estimate_radius(volume: float, n: int, phi: float = 0.64) -> float:
+    """Eq. 5: the radius of n equal spheres filling ``volume`` at density phi."""
+    if n < 1:
+        raise InputError(f"the number of spheres must be at least 1, got {n}")
+    return (3.0 * phi * volume / (4.0 * math.pi * n)) ** (1.0 / 3.0)
+
+
+def growth_factor(k: int, growth: float = 0.2) -> float:
+    """Eq. 1: radius multiplier at pre-expansion step k (k = 0, 1, ...)."""
+    return 1.0 + growth / math.log10(k + 2)
+
+
+class OverlapSystem:
+    """Internal spheres against each other and against fixed boundary spheres.
+
+    x: (n, 3) internal centres (moved in place); r: (n,) internal radii;
+    b: (m, 3) boundary centres; rb: (m,) boundary radii.
+    """
+
+    def __init__(self, x: np.ndarray, r: np.ndarray, b: np.ndarray, rb: np.ndarray, skin: float):
+        self.x = np.ascontiguousarray(x, dtype=np.float64)
+        self.r = np.ascontiguousarray(r, dtype=np.float64)
+        self.b = np.ascontiguousarray(b, dtype=np.float64)
+        self.rb = np.ascontiguousarray(rb, dtype=np.float64)
+        self.n = len(self.x)
+        self.skin_fraction = skin
+        self.btree = cKDTree(self.b) if len(self.b) else None
+        self.rebuilds = 0
+        self._build()
+
+    def _build(self) -> None:
+        self.skin = self.skin_fraction * float(self.r.max())
+        rmax = float(self.r.max())
+        tree = cKDTree(self.x)
+        pairs = tree.query_pairs(2.0 * rmax + self.skin, output_type="ndarray")
+        self.i = pairs[:, 0].astype(np.intp)
+        self.j = pairs[:, 1].astype(np.intp)
+        if self.btree is not None:
+            m = tree.sparse_distance_matrix(
+                self.btree, rmax + float(self.rb.max()) + self.skin, output_type="ndarray"
+            )
+            self.bi = m["i"].astype(np.intp)
+            self.bj = m["j"].astype(np.intp)
+        else:
+            self.bi = self.bj = np.zeros(0, dtype=np.intp)
+        self.x_ref = self.x.copy()
+        self.r_ref = self.r.copy()
+        self.rebuilds += 1
+
+    def refresh(self) -> None:
+        """Rebuild the neighbour lists if any sphere moved or grew by more than half the skin."""
+        moved = np.sqrt(np.max(np.einsum("ij,ij->i", d := self.x - self.x_ref, d))) if self.n else 0.0
+        grown = float(np.max(self.r - self.r_ref)) if self.n else 0.0
+        if 2.0 * (moved + max(grown, 0.0)) > self.skin:
+            self._build()
+
+    def overlaps(self):
+        """Active contacts: (i, j, unit vector j->i, overlap, overlap rate), internal and boundary."""
+        x, r = self.x, self.r
+        d = x[self.i] - x[self.j]
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        rs = r[self.i] + r[self.j]
+        ov = rs - dist
+        a = ov > 0
+        db = x[self.bi] - self.b[self.bj]
+        distb = np.sqrt(np.einsum("ij,ij->i", db, db))
+        rsb = r[self.bi] + self.rb[self.bj]
+        ovb = rsb - distb
+        ab = ovb > 0
+        return (
+            (self.i[a], self.j[a], d[a] / np.maximum(dist[a], 1e-300)[:, None], ov[a], ov[a] / rs[a]),
+            (self.bi[ab], db[ab] / np.maximum(distb[ab], 1e-300)[:, None], ovb[ab], ovb[ab] / rsb[ab]),
+        )
+
+    def forces(self) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """Overlap forces F (n, 3) = -grad E, contact counts (n,), molr and energy E."""
+        (i, j, u, ov, rate), (bi, ub, ovb, rateb) = self.overlaps()
+        n = self.n
+        f = np.empty((n, 3))
+        w, wb = u * ov[:, None], ub * ovb[:, None]
+        for k in range(3):
+            f[:, k] = (
+                np.bincount(i, w[:, k], n) - np.bincount(j, w[:, k], n) + np.bincount(bi, wb[:, k], n)
+            )
+        count = np.bincount(i, minlength=n) + np.bincount(j, minlength=n) + np.bincount(bi, minlength=n)
+        molr = max(float(rate.max(initial=0.0)), float(rateb.max(initial=0.0)))
+        energy = 0.5 * (float(ov @ ov) + float(ovb @ ovb))
+        return f, count, molr, energy
+
+    def density(self, region_volume: float) -> float:
+        return float((4.0 / 3.0) * math.pi * np.sum(self.r**3) / region_volume)
+
+
+class _WallGuard:
+    """Puts back any sphere whose centre crossed the wall.
+
+    Under the high pressure of pre-expansion a sphere can be squeezed between boundary
+    spheres; once its centre is past their centres they push it further out. Every
+    ``every`` iterations the spheres next to the wall are tested with ``inside`` and an
+    escaped one returns to its last position known to be inside, at rest.
+    """
+
+    def __init__(self, inside: Callable[[np.ndarray], np.ndarray], x: np.ndarray, every: int = 10):
+        self.inside = inside
+        self.safe = x.copy()
+        self.every = every
+        self.returns = 0
+
+    def check(self, system: OverlapSystem, velocities: np.ndarray | None, everyone: bool = False) -> None:
+        cand = np.arange(system.n) if everyone else np.unique(system.bi)
+        if len(cand) == 0:
+            return
+        ok = self.inside(system.x[cand])
+        out = cand[~ok]
+        if len(out):
+            system.x[out] = self.safe[out]
+            if velocities is not None:
+                velocities[out] = 0.0
+            self.returns += len(out)
+        self.safe[cand[ok]] = system.x[cand[ok]]
+
+
+class _Run:
+    """Iteration bookkeeping shared by the phases: counts, caps, progress reports, wall guard."""
+
+    def __init__(
+        self,
+        params: PackingParameters,
+        region_volume: float,
+        progress: Progress | None,
+        guard: _WallGuard | None = None,
+    ):
+        self.guard = guard
+        self.velocities: np.ndarray | None = None
+        self.p = params
+        self.region_volume = region_volume
+        self.progress = progress
+        self.iterations = 0
+        self.phase_iterations: dict[str, int] = {}
+        self.history: list[tuple[int, float, float]] = []
+        self.phase = ""
+
+    def tick(self, system: OverlapSystem, molr: float) -> None:
+        self.iterations += 1
+        self.phase_iterations[self.phase] = self.phase_iterations.get(self.phase, 0) + 1
+        if self.guard is not None and self.iterations % self.guard.every == 0:
+            self.guard.check(system, self.velocities)
+        if self.iterations % 50 == 0:
+            dens = system.density(self.region_volume)
+            self.history.append((self.iterations, molr, dens))
+            if self.progress is not None:
+                self.progress(self.phase, self.iterations, molr, dens)
+
+    @property
+    def exhausted(self) -> bool:
+        return self.iterations >= self.p.max_iterations
+
+
+def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float | None) -> float:
+    """Eqs. 2-3 (Jacobi): move each sphere to the mean of its just-touching positions.
+
+    Runs ``max_iter`` iterations, or with ``stall`` until molr falls by less than that
+    fraction in one iteration. Returns the last molr.
+    """
+    prev = math.inf
+    molr = 0.0
+    for _ in range(max_iter):
+        system.refresh()
+        f, count, molr, _ = system.forces()
+        if molr < run.p.molr_tol:
+            return molr
+        system.x += f / np.maximum(count, 1)[:, None]
+        run.tick(system, molr)
+        if run.exhausted or (stall is not None and molr > prev * (1.0 - stall)):
+            break
+        prev = molr
+    return molr
+
+
+class _Fire:
+    """FIRE minimiser state (velocities, time step, mixing) that persists across shrink steps."""
+
+    DT_MAX = 0.3
+    DT_START = 0.1
+    N_MIN = 5
+    F_INC, F_DEC, ALPHA0, F_ALPHA = 1.1, 0.5, 0.1, 0.99
+
+    def __init__(self, n: int):
+        self.v = np.zeros((n, 3))
+        self.reset()
+
+    def reset(self) -> None:
+        self.v[:] = 0.0
+        self.dt = self.DT_START
+        self.alpha = self.ALPHA0
+        self.positive = 0
+
+    def step(self, system: OverlapSystem, f: np.ndarray) -> None:
+        p = float(np.einsum("ij,ij->", f, self.v))
+        if p > 0.0:
+            self.positive += 1
+            if self.positive > self.N_MIN:
+                self.dt = min(self.dt * self.F_INC, self.DT_MAX)
+                self.alpha *= self.F_ALPHA
+        else:
+            self.positive = 0
+            self.dt *= self.F_DEC
+            self.alpha = self.ALPHA0
+            system.x -= 0.5 * self.dt * self.v
+            self.v[:] = 0.0
+        self.v += self.dt * f
+        vnorm = math.sqrt(float(np.einsum("ij,ij->", self.v, self.v)))
+        fnorm = math.sqrt(float(np.einsum("ij,ij->", f, f)))
+        if fnorm > 0.0:
+            self.v *= 1.0 - self.alpha
+            self.v += (self.alpha * vnorm / fnorm) * f
+        dx = self.dt * self.v
+        # keep any single move well inside the Verlet skin
+        cap = 0.25 * system.skin
+        big = float(np.max(np.abs(dx))) if len(dx) else 0.0
+        if big > cap:
+            dx *= cap / big
+        system.x += dx
+
+
+def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int, settle: bool) -> float:
+    """FIRE on the overlap energy; with ``settle``, stop once the largest force is small
+    against the largest overlap. Returns the last molr."""
+    molr = 0.0
+    rmean = float(system.r.mean())
+    for _ in range(max_iter):
+        system.refresh()
+        f, _, molr, _ = system.forces()
+        if molr < run.p.molr_tol:
+            return molr
+        if settle:
+            fmax = math.sqrt(float(np.max(np.einsum("ij,ij->i", f, f))))
+            if fmax < run.p.fire_force_tol * molr * 2.0 * rmean:
+                return molr
+        fire.step(system, f)
+        run.tick(system, molr)
+        if run.exhausted:
+            break
+    return molr
+
+
+def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire) -> tuple[float, int]:
+    """Shrink towards the jamming point, minimising with FIRE after every radius change.
+
+    From above, eq. 4 with ``fire_beta``. Once a shrink step has overshot (the minimum has
+    molr < molr_tol), the jamming radius is bracketed and the radius is bisected until the
+    bracket is narrower than half the contact tolerance, so the accepted state (the lower
+    end, overlaps below molr_tol) sits within the contact tolerance of jamming.
+    Returns (molr, radius changes).
+    """
+    p = run.p
+    scale, lo, hi = 1.0, None, None
+    steps = 0
+    fire.reset()
+    while True:
+        molr = _fire_relax(system, run, fire, p.max_relax_per_shrink, settle=True)
+        if run.exhausted:
+            return molr, steps
+        if molr >= p.molr_tol:
+            hi = scale
+            new = scale * (1.0 - p.fire_beta * molr) if lo is None else math.sqrt(lo * hi)
+        else:
+            lo = scale
+            if hi is None or hi / lo - 1.0 < 0.5 * p.contact_tol:
+                return molr, steps
+            new = math.sqrt(lo * hi)
+        system.r *= new / scale
+        scale = new
+        steps += 1
+        fire.reset()
+
+
+def relax_and_shrink(
+    x0: np.ndarray,
+    boundary_points: np.ndarray,
+    boundary_radius: np.ndarray,
+    final_radius_estimate: float,
+    region_volume: float,
+    params: PackingParameters,
+    progress: Progress | None = None,
+    inside: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> EngineResult:
+    """Pack internal spheres starting at the (n, 3) points ``x0``.
+
+    Radii start at ``initial_radius_factor * final_radius_estimate``, grow by eq. 1 until the
+    density over ``region_volume`` reaches ``phi0``, then shrink by eq. 4 between
+    relaxations until the largest overlap rate is below ``molr_tol``. With ``inside`` (a
+    vectorised point-in-container test) spheres that cross the wall are put back.
+    """
+    p = params
+    n = len(x0)
+    r0 = np.full(n, p.initial_radius_factor * final_radius_estimate)
+    system = OverlapSystem(x0.copy(), r0, boundary_points, boundary_radius, p.skin)
+    guard = _WallGuard(inside, system.x) if inside is not None else None
+    run = _Run(p, region_volume, progress, guard)
+    fire = _Fire(n) if p.method == "fire" else None
+    run.velocities = fire.v if fire is not None else None
+
+    # Pre-expansion: the cap is the radius at which the density reaches phi0 exactly.
+    r_target = (3.0 * p.phi0 * region_volume / (4.0 * math.pi * np.sum(np.ones(n)))) ** (1.0 / 3.0)
+    scale_target = r_target / float(r0.mean())
+    scale = 1.0
+    run.phase = "pre-expansion"
+    k = 0
+    while scale < scale_target and not run.exhausted:
+        g = min(growth_factor(k, p.growth), scale_target / scale)
+        scale *= g
+        system.r *= g
+        k += 1
+        if fire is None:
+            _paper_relax(system, run, p.relax_per_expansion, None)
+        else:
+            fire.reset()
+            _fire_relax(system, run, fire, p.relax_per_expansion, settle=False)
+
+    # Shrinking: relax, measure molr, shrink by eq. 4, until molr < molr_tol.
+    run.phase = "shrinking"
+    shrinks = 0
+    molr = math.inf
+    if fire is None:
+        while not run.exhausted:
+            molr = _paper_relax(system, run, p.max_relax_per_shrink, p.stall_rate)
+            if molr < p.molr_tol:
+                break
+            system.r *= 1.0 - molr * p.beta
+            shrinks += 1
+    else:
+        molr, shrinks = _fire_jam(system, run, fire)
+    if guard is not None:
+        guard.check(system, run.velocities, everyone=True)
+        molr = system.forces()[2]
+    converged = molr < p.molr_tol
+    if progress is not None:
+        progress(run.phase, run.iterations, molr, system.density(region_volume))
+    return EngineResult(
+        positions=system.x,
+        radius=system.r,
+        iterations=run.iterations,
+        phase_iterations=run.phase_iterations,
+        converged=converged,
+        molr=float(molr),
+        shrink_steps=shrinks,
+        wall_returns=guard.returns if guard is not None else 0,
+        history=run.history,
+    )

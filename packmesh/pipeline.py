@@ -1,0 +1,219 @@
+"""The whole job: geometry -> boundary spheres -> packing -> metrics -> a :class:`Packing`."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import boundary as boundary_mod
+from . import export, geometry, metrics
+from .boundary import BoundarySpheres
+from .errors import InputError, ResourceError
+from .geometry import Container
+from .packing import PackingParameters, estimate_radius, relax_and_shrink
+
+# Bytes per sphere at peak (positions, forces, velocities, neighbour lists and their
+# temporaries) and per lattice sample point, measured on the unit cube, with headroom.
+_BYTES_PER_INTERNAL = 2500
+_BYTES_PER_BOUNDARY = 600
+_BYTES_PER_SAMPLE = 250
+_BYTES_BASE = 300 * 2**20
+# Lattice sample points for the envelope and bulk volumes: per sphere, and bounds.
+_SAMPLES_PER_SPHERE = 40
+_SAMPLES_MIN, _SAMPLES_MAX = 400_000, 4_000_000
+
+
+@dataclass(frozen=True)
+class Packing:
+    """A finished packing.
+
+    centres: (n, 3) internal sphere centres; radius: (n,) their radii; boundary: the fixed
+    wall spheres; report: every number of the run (see README, "Reported numbers");
+    contacts_per_sphere: (n,) coordination of each internal sphere.
+    """
+
+    container: Container
+    boundary: BoundarySpheres
+    centres: np.ndarray
+    radius: np.ndarray
+    contacts_per_sphere: np.ndarray
+    report: dict = field(default_factory=dict)
+
+    def cloud(self) -> dict[str, np.ndarray]:
+        """All nodes, internal first then boundary, as the arrays every writer takes."""
+        n, m = len(self.centres), len(self.boundary)
+        return {
+            "points": np.concatenate([self.centres, self.boundary.points]).astype(np.float64),
+            "radius": np.concatenate([self.radius, self.boundary.radius]).astype(np.float64),
+            "kind": np.concatenate([np.zeros(n, np.int8), np.ones(m, np.int8)]),
+            "normal": np.concatenate([np.zeros((n, 3)), self.boundary.normal]).astype(np.float64),
+            "surface_tag": np.concatenate([np.full(n, -1, np.int32), self.boundary.surface_tag]).astype(np.int32),
+            "physical_tag": np.concatenate([np.full(n, -1, np.int32), self.boundary.physical_tag]).astype(np.int32),
+        }
+
+    def write(self, path: str | Path) -> None:
+        """Write the node cloud; the format follows the suffix (.vtu .vtk .xdmf .npz .csv)."""
+        export.write(path, self.cloud())
+
+
+def available_memory() -> int:
+    """Bytes of memory available now (MemAvailable), or total physical memory as a fallback."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def sample_count(n: int, n_boundary: int) -> int:
+    return int(min(max(_SAMPLES_PER_SPHERE * (n + n_boundary), _SAMPLES_MIN), _SAMPLES_MAX))
+
+
+def memory_estimate(n: int, n_boundary: int) -> int:
+    """Peak bytes a run with n internal and n_boundary boundary spheres needs."""
+    return (
+        _BYTES_BASE
+        + _BYTES_PER_INTERNAL * n
+        + _BYTES_PER_BOUNDARY * n_boundary
+        + _BYTES_PER_SAMPLE * sample_count(n, n_boundary)
+    )
+
+
+def check_memory(n: int, n_boundary: int, where: str) -> None:
+    need, have = memory_estimate(n, n_boundary), available_memory()
+    if need > 0.9 * have:
+        raise ResourceError(
+            f"{where}: {n} internal and about {n_boundary} boundary spheres need about "
+            f"{need / 2**30:.1f} GiB of memory, but only {have / 2**30:.1f} GiB is available"
+        )
+
+
+def seed_points(container: Container, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) points drawn uniformly inside the container (rejection from its bounding box)."""
+    lo, hi = container.bbox
+    fill = container.volume / float(np.prod(hi - lo))
+    out: list[np.ndarray] = []
+    have = 0
+    while have < n:
+        batch = int(1.2 * (n - have) / max(fill, 1e-3)) + 64
+        p = rng.uniform(lo, hi, size=(batch, 3))
+        p = p[container.contains(p)]
+        out.append(p)
+        have += len(p)
+    return np.concatenate(out)[:n]
+
+
+def resolve_count(container: Container, n: int | None, radius: float | None, phi: float) -> tuple[int, float]:
+    """The sphere count and eq. 5 radius from either ``n`` or a target ``radius``."""
+    if (n is None) == (radius is None):
+        raise InputError("give exactly one of n (number of spheres) or radius")
+    if radius is not None:
+        if not radius > 0:
+            raise InputError(f"radius must be positive, got {radius}")
+        n = max(1, round(phi * container.volume / (4.0 / 3.0 * math.pi * radius**3)))
+    if n is None or n < 1:
+        raise InputError(f"the number of spheres must be at least 1, got {n}")
+    return int(n), estimate_radius(container.volume, int(n), phi)
+
+
+def pack(
+    geometry_source: str | Path | Container,
+    n: int | None = None,
+    *,
+    radius: float | None = None,
+    overlap: float = 0.5,
+    seed: int = 0,
+    method: str = "fire",
+    volumes: list[int] | None = None,
+    physical: list[str] | None = None,
+    allow_shell: bool = False,
+    params: PackingParameters | None = None,
+    progress: Callable[[str, int, float, float], None] | None = None,
+) -> Packing:
+    """Fill a container with n randomly close-packed spheres (or spheres of ``radius``).
+
+    ``geometry_source`` is a file path (any format :func:`packmesh.geometry.load` reads) or
+    a loaded :class:`~packmesh.geometry.Container`. Every random choice flows from one
+    ``numpy.random.Generator`` seeded with ``seed``. ``progress(phase, iteration, molr,
+    density)`` is called now and then during long phases.
+    """
+    t_start = time.perf_counter()
+    seconds: dict[str, float] = {}
+
+    def lap(name: str, t0: float) -> float:
+        now = time.perf_counter()
+        seconds[name] = round(now - t0, 4)
+        return now
+
+    params = replace(params or PackingParameters(), method=method)
+    boundary_mod.target_spacing(1.0, overlap)  # validates the overlap rate before any work
+    t = time.perf_counter()
+    container = (
+        geometry_source
+        if isinstance(geometry_source, Container)
+        else geometry.load(geometry_source, volumes, physical, allow_shell)
+    )
+    where = str(container.source)
+    n, r_est = resolve_count(container, n, radius, params.phi_estimate)
+    check_memory(n, boundary_mod.estimate_count(container, r_est, overlap), where)
+    t = lap("geometry", t)
+    if progress:
+        progress("surface mesh", 0, math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    walls = boundary_mod.make_boundary(container, r_est, overlap, rng)
+    t = lap("surface_mesh", t)
+    lattice = metrics.Lattice.inside(container, sample_count(n, len(walls)))
+    v_env = metrics.envelope_volume(lattice, walls.points, walls.radius)
+    x0 = seed_points(container, n, rng)
+    t = lap("seeding", t)
+    result = relax_and_shrink(x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains)
+    t = lap("packing", t)
+
+    x, r = result.positions, result.radius
+    pairs, bpairs = metrics.contacts(x, r, walls.points, walls.radius, params.contact_tol)
+    z = metrics.coordination_numbers(n, pairs, bpairs)
+    solid = metrics.sphere_volume(r)
+    bulk, bulk_volume = metrics.bulk_density(lattice, x, r, walls.points)
+    n_outside = int(np.count_nonzero(~container.contains(x)))
+    lap("metrics", t)
+    report = {
+        "geometry": where,
+        "n_internal": n,
+        "n_boundary": len(walls),
+        "radius": float(np.mean(r)),
+        "boundary_radius": r_est,
+        "container_volume": container.volume,
+        "volume_method": container.volume_method,
+        "envelope_volume": v_env,
+        "packing_density": solid / v_env,
+        "packing_density_container": solid / container.volume,
+        "packing_density_bulk": bulk,
+        "bulk_volume": bulk_volume,
+        "mean_coordination": float(z.mean()),
+        "rattler_fraction": float(np.mean(z < 4)),
+        "max_overlap_rate": metrics.max_overlap_rate(x, r, walls.points, walls.radius),
+        "boundary_overlap_rate": boundary_mod.overlap_statistics(walls.points, walls.radius),
+        "boundary_mesh_size": walls.mesh_size,
+        "n_outside": n_outside,
+        "iterations": result.iterations,
+        "phase_iterations": result.phase_iterations,
+        "shrink_steps": result.shrink_steps,
+        "wall_returns": result.wall_returns,
+        "converged": bool(result.converged),
+        "seconds": round(time.perf_counter() - t_start, 3),
+        "phase_seconds": seconds,
+        "seed": seed,
+        "method": params.method,
+        "overlap": overlap,
+        "parameters": params.as_dict(),
+    }
+    return Packing(container, walls, x, r, z, report)
