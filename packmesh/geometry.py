@@ -144,6 +144,31 @@ class _RayLocator:
         order = np.argsort(cell_id, kind="stable")
         self.cell_tris = tri[order]
         self.cell_start = np.searchsorted(cell_id[order], np.arange(ncell * ncell + 1))
+        # Edge functions val = a x + b y + c, computed from each edge's lower-index vertex so
+        # that the two triangles sharing an edge get bit-identical values (negated when the
+        # triangle runs the edge the other way); on an edge the canonical direction decides.
+        t = self.t
+        self.ea = np.empty((len(t), 3))
+        self.eb = np.empty((len(t), 3))
+        self.ec = np.empty((len(t), 3))
+        self.etie = np.empty((len(t), 3))
+        self.esign = np.empty((len(t), 3))
+        for k, (a, b) in enumerate(((0, 1), (1, 2), (2, 0))):
+            ia, ib = t[:, a], t[:, b]
+            swap = ia > ib
+            u = vertices[np.where(swap, ib, ia)]
+            w = vertices[np.where(swap, ia, ib)]
+            dx, dy = w[:, 0] - u[:, 0], w[:, 1] - u[:, 1]
+            self.ea[:, k], self.eb[:, k] = -dy, dx
+            self.ec[:, k] = dy * u[:, 0] - dx * u[:, 1]
+            self.etie[:, k] = np.where((dx > 0) | ((dx == 0) & (dy > 0)), 1.0, -1.0) * np.finfo(float).tiny
+            self.esign[:, k] = np.where(swap, -1.0, 1.0)
+        # the plane of each triangle, z = pa x + pb y + pc
+        c3 = vertices[t]
+        nrm = np.cross(c3[:, 1] - c3[:, 0], c3[:, 2] - c3[:, 0])
+        self.pa = -nrm[:, 0] / nrm[:, 2]
+        self.pb = -nrm[:, 1] / nrm[:, 2]
+        self.pc = c3[:, 0, 2] - self.pa * c3[:, 0, 0] - self.pb * c3[:, 0, 1]
 
     def _cell_index(self, xy: np.ndarray) -> np.ndarray:
         return np.clip(((xy - self.origin) / self.cell).astype(np.int64), 0, self.ncell - 1)
@@ -176,33 +201,20 @@ class _RayLocator:
         pi = np.repeat(np.arange(len(p)), count)
         offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
         ti = self.cell_tris[np.repeat(start, count) + offset]
-        tri = self.t[ti]
         px, py = p[pi, 0], p[pi, 1]
-        e = []
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            ia, ib = tri[:, a], tri[:, b]
-            swap = ia > ib
-            lo_ = np.where(swap, ib, ia)
-            hi_ = np.where(swap, ia, ib)
-            u, w = self.v[lo_], self.v[hi_]
-            dx, dy = w[:, 0] - u[:, 0], w[:, 1] - u[:, 1]
-            val = dx * (py - u[:, 1]) - dy * (px - u[:, 0])
-            # on an edge, the canonical direction decides, so neighbours agree exactly
-            tie = np.where((dx > 0) | ((dx == 0) & (dy > 0)), 1.0, -1.0)
-            val = np.where(val == 0.0, tie * np.finfo(float).tiny, val)
-            e.append(np.where(swap, -val, val))
-        s = self.sign[ti]
-        hit = ((e[0] > 0) & (e[1] > 0) & (e[2] > 0) & (s > 0)) | ((e[0] < 0) & (e[1] < 0) & (e[2] < 0) & (s < 0))
+        sign = self.sign[ti]
+        hit = np.ones(total, dtype=bool)
+        for k in range(3):
+            val = self.ea[ti, k] * px + self.eb[ti, k] * py + self.ec[ti, k]
+            val = np.where(val == 0.0, self.etie[ti, k], val) * self.esign[ti, k]
+            hit &= val * sign > 0
         if not hit.any():
             return np.zeros(len(p), dtype=np.int32)
         k = np.flatnonzero(hit)
-        tri_k = tri[k]
-        z = self.v[tri_k, 2]
-        w0, w1, w2 = e[1][k], e[2][k], e[0][k]  # e_ab weighs c, e_bc weighs a, e_ca weighs b
-        zc = (w0 * z[:, 0] + w1 * z[:, 1] + w2 * z[:, 2]) / (w0 + w1 + w2)
+        tk = ti[k]
+        zc = self.pa[tk] * px[k] + self.pb[tk] * py[k] + self.pc[tk]
         above = zc > p[pi[k], 2]
-        return np.bincount(pi[k][above], weights=self.weight[ti[k][above]], minlength=len(p)).astype(np.int32)
-
+        return np.bincount(pi[k][above], weights=self.weight[tk[above]], minlength=len(p)).astype(np.int32)
 
 def parity_inside(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Inside test by crossing parity: needs no orientation, only a closed surface."""

@@ -12,7 +12,9 @@ Two ways to relax between shrink steps, both driven by the same overlap kernel:
     The relaxation move is a (preconditioned) gradient step of the harmonic overlap energy
     ``E = 1/2 sum_ij max(0, r_i + r_j - d_ij)^2``. FIRE (Bitzek et al. 2006) minimises the same
     energy with inertia and an adaptive time step, so far fewer iterations reach the relaxed
-    state; it shrinks with a larger factor ``fire_beta`` once the forces have settled.
+    state. It takes over after the pre-expansion (which uses the paper's relaxation for both
+    methods), shrinks by eq. 4 with a larger factor ``fire_beta`` once the forces have
+    settled, and bisects the radius once a step has overshot the jamming point.
 
 Neighbour lists are Verlet lists with a skin, rebuilt only when some sphere has moved (or
 grown) by more than half the skin; forces are accumulated with ``np.bincount``.
@@ -32,6 +34,9 @@ from .errors import InputError
 METHODS = ("fire", "paper")
 
 Progress = Callable[[str, int, float, float], None]
+# A run whose radii shrink below this fraction of the pre-expansion radius has failed
+# (something keeps an overlap open); it stops and reports itself unconverged.
+_GIVE_UP = 0.5
 
 
 @dataclass(frozen=True)
@@ -117,14 +122,22 @@ class OverlapSystem:
     """Internal spheres against each other and against fixed boundary spheres.
 
     x: (n, 3) internal centres (moved in place); r: (n,) internal radii;
-    b: (m, 3) boundary centres; rb: (m,) boundary radii.
+    b: (m, 3) boundary centres; rb: (m,) boundary radii; nb: (m, 3) outward wall normals
+    at the boundary centres, or None.
+
+    With normals the wall is one-sided: an internal centre that has got past a boundary
+    centre's tangent plane (which the paper's symmetric push would drive further out) is
+    pushed back along the inward normal to the touching depth instead.
     """
 
-    def __init__(self, x: np.ndarray, r: np.ndarray, b: np.ndarray, rb: np.ndarray, skin: float):
+    def __init__(
+        self, x: np.ndarray, r: np.ndarray, b: np.ndarray, rb: np.ndarray, skin: float, nb: np.ndarray | None = None
+    ):
         self.x = np.ascontiguousarray(x, dtype=np.float64)
         self.r = np.ascontiguousarray(r, dtype=np.float64)
         self.b = np.ascontiguousarray(b, dtype=np.float64)
         self.rb = np.ascontiguousarray(rb, dtype=np.float64)
+        self.nb = None if nb is None else np.ascontiguousarray(nb, dtype=np.float64)
         self.n = len(self.x)
         self.skin_fraction = skin
         self.btree = cKDTree(self.b) if len(self.b) else None
@@ -169,10 +182,18 @@ class OverlapSystem:
         distb = np.sqrt(np.einsum("ij,ij->i", db, db))
         rsb = r[self.bi] + self.rb[self.bj]
         ovb = rsb - distb
+        ub = db / np.maximum(distb, 1e-300)[:, None]
+        if self.nb is not None:
+            nrm = self.nb[self.bj]
+            out = np.einsum("ij,ij->i", db, nrm)
+            behind = out > 0.0
+            if behind.any():
+                ub[behind] = -nrm[behind]
+                ovb[behind] = rsb[behind] + out[behind]
         ab = ovb > 0
         return (
             (self.i[a], self.j[a], d[a] / np.maximum(dist[a], 1e-300)[:, None], ov[a], ov[a] / rs[a]),
-            (self.bi[ab], db[ab] / np.maximum(distb[ab], 1e-300)[:, None], ovb[ab], ovb[ab] / rsb[ab]),
+            (self.bi[ab], ub[ab], ovb[ab], ovb[ab] / rsb[ab]),
         )
 
     def forces(self) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -203,7 +224,7 @@ class _WallGuard:
     escaped one returns to its last position known to be inside, at rest.
     """
 
-    def __init__(self, inside: Callable[[np.ndarray], np.ndarray], x: np.ndarray, every: int = 10):
+    def __init__(self, inside: Callable[[np.ndarray], np.ndarray], x: np.ndarray, every: int = 20):
         self.inside = inside
         self.safe = x.copy()
         self.every = every
@@ -347,13 +368,14 @@ def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int, se
     return molr
 
 
-def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire) -> tuple[float, int]:
+def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tuple[float, int]:
     """Shrink towards the jamming point, minimising with FIRE after every radius change.
 
     From above, eq. 4 with ``fire_beta``. Once a shrink step has overshot (the minimum has
     molr < molr_tol), the jamming radius is bracketed and the radius is bisected until the
     bracket is narrower than half the contact tolerance, so the accepted state (the lower
     end, overlaps below molr_tol) sits within the contact tolerance of jamming.
+    Gives up (unconverged) if the mean radius falls below ``r_min``.
     Returns (molr, radius changes).
     """
     p = run.p
@@ -362,7 +384,7 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire) -> tuple[float, int
     fire.reset()
     while True:
         molr = _fire_relax(system, run, fire, p.max_relax_per_shrink, settle=True)
-        if run.exhausted:
+        if run.exhausted or system.r.mean() < r_min:
             return molr, steps
         if molr >= p.molr_tol:
             hi = scale
@@ -387,18 +409,20 @@ def relax_and_shrink(
     params: PackingParameters,
     progress: Progress | None = None,
     inside: Callable[[np.ndarray], np.ndarray] | None = None,
+    boundary_normal: np.ndarray | None = None,
 ) -> EngineResult:
     """Pack internal spheres starting at the (n, 3) points ``x0``.
 
     Radii start at ``initial_radius_factor * final_radius_estimate``, grow by eq. 1 until the
     density over ``region_volume`` reaches ``phi0``, then shrink by eq. 4 between
     relaxations until the largest overlap rate is below ``molr_tol``. With ``inside`` (a
-    vectorised point-in-container test) spheres that cross the wall are put back.
+    vectorised point-in-container test) spheres that cross the wall are put back; with
+    ``boundary_normal`` (m, 3) the wall is one-sided (see :class:`OverlapSystem`).
     """
     p = params
     n = len(x0)
     r0 = np.full(n, p.initial_radius_factor * final_radius_estimate)
-    system = OverlapSystem(x0.copy(), r0, boundary_points, boundary_radius, p.skin)
+    system = OverlapSystem(x0.copy(), r0, boundary_points, boundary_radius, p.skin, boundary_normal)
     guard = _WallGuard(inside, system.x) if inside is not None else None
     run = _Run(p, region_volume, progress, guard)
     fire = _Fire(n) if p.method == "fire" else None
@@ -415,11 +439,10 @@ def relax_and_shrink(
         scale *= g
         system.r *= g
         k += 1
-        if fire is None:
-            _paper_relax(system, run, p.relax_per_expansion, None)
-        else:
-            fire.reset()
-            _fire_relax(system, run, fire, p.relax_per_expansion, settle=False)
+        # Both methods pre-expand with the paper's relaxation: its moves are bounded by the
+        # overlaps, whereas inertia under the large overlaps right after a growth step
+        # squeezes spheres through the wall.
+        _paper_relax(system, run, p.relax_per_expansion, None)
 
     # Shrinking: relax, measure molr, shrink by eq. 4, until molr < molr_tol.
     run.phase = "shrinking"
@@ -428,12 +451,12 @@ def relax_and_shrink(
     if fire is None:
         while not run.exhausted:
             molr = _paper_relax(system, run, p.max_relax_per_shrink, p.stall_rate)
-            if molr < p.molr_tol:
+            if molr < p.molr_tol or system.r.mean() < _GIVE_UP * r_target:
                 break
             system.r *= 1.0 - molr * p.beta
             shrinks += 1
     else:
-        molr, shrinks = _fire_jam(system, run, fire)
+        molr, shrinks = _fire_jam(system, run, fire, _GIVE_UP * r_target)
     if guard is not None:
         guard.check(system, run.velocities, everyone=True)
         molr = system.forces()[2]

@@ -25,8 +25,8 @@ _BYTES_PER_BOUNDARY = 600
 _BYTES_PER_SAMPLE = 250
 _BYTES_BASE = 300 * 2**20
 # Lattice sample points for the envelope and bulk volumes: per sphere, and bounds.
-_SAMPLES_PER_SPHERE = 40
-_SAMPLES_MIN, _SAMPLES_MAX = 400_000, 4_000_000
+_SAMPLES_PER_SPHERE = 20
+_SAMPLES_MIN, _SAMPLES_MAX = 200_000, 4_000_000
 
 
 @dataclass(frozen=True)
@@ -175,7 +175,9 @@ def pack(
     v_env = metrics.envelope_volume(lattice, walls.points, walls.radius)
     x0 = seed_points(container, n, rng)
     t = lap("seeding", t)
-    result = relax_and_shrink(x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains)
+    result = relax_and_shrink(
+        x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal
+    )
     t = lap("packing", t)
 
     x, r = result.positions, result.radius

@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from packmesh import estimate_radius, load_geometry, make_boundary
+from packmesh.boundary import overlap_statistics
+
+
+@pytest.fixture(scope="module")
+def cube(geometries):
+    return load_geometry(geometries / "cube.geo")
+
+
+@pytest.mark.parametrize("overlap", [0.3, 0.5, 0.7])
+def test_boundary_overlap_median_on_target(cube, overlap):
+    r = estimate_radius(cube.volume, 1000)
+    b = make_boundary(cube, r, overlap)
+    stats = overlap_statistics(b.points, b.radius)
+    assert abs(stats["median"] - overlap) <= 0.05
+    assert stats["min"] > 0.0  # every boundary sphere overlaps its nearest neighbour
+    # nodes lie on the cube's faces
+    assert np.all(np.min(np.minimum(np.abs(b.points), np.abs(b.points - 1.0)), axis=1) < 1e-9)
+
+
+def test_normals_and_tags(cube):
+    r = estimate_radius(cube.volume, 1000)
+    b = make_boundary(cube, r, 0.5)
+    eps = 0.2 * r
+    assert not cube.contains(b.points + eps * b.normal).any()
+    assert cube.contains(b.points - eps * b.normal).all()
+    assert np.allclose(np.linalg.norm(b.normal, axis=1), 1.0)
+    interior = np.all((b.points > 1e-9) & (b.points < 1 - 1e-9), axis=1)
+    bottom = interior | (np.abs(b.points[:, 2]) < 1e-12)
+    face_bottom = bottom & np.all((b.points[:, :2] > 1e-9) & (b.points[:, :2] < 1 - 1e-9), axis=1)
+    # cube.geo: physical surface 1 "bottom" is z = 0, 3 "sides"; the normal there is -z
+    assert np.all(b.physical_tag[face_bottom] == 1)
+    assert np.allclose(b.normal[face_bottom], [0, 0, -1])
+    assert set(np.unique(b.physical_tag)) <= {1, 2, 3}
+    assert np.all(b.surface_tag >= 1)
+
+
+def test_file_mesh_sizes_are_ignored(tmp_path, cube):
+    tiny = tmp_path / "tiny.geo"
+    tiny.write_text(
+        'SetFactory("OpenCASCADE");\nBox(1) = {0,0,0,1,1,1};\nMeshSize{ PointsOf{ Volume{1}; } } = 0.0005;\n'
+        "Mesh.MeshSizeMax = 0.001;\nField[1] = MathEval;\nField[1].F = \"0.001\";\nBackground Field = 1;\n"
+    )
+    r = estimate_radius(1.0, 1000)
+    clean = make_boundary(cube, r, 0.5)
+    b = make_boundary(load_geometry(tiny), r, 0.5)
+    assert abs(len(b) - len(clean)) < 0.05 * len(clean)
+
+
+def test_stl_boundary_sampling(bracket_stl):
+    c = load_geometry(bracket_stl)
+    r = estimate_radius(c.volume, 1500)
+    b = make_boundary(c, r, 0.5, np.random.default_rng(0))
+    stats = overlap_statistics(b.points, b.radius)
+    assert abs(stats["median"] - 0.5) <= 0.05
+    assert not c.contains(b.points + 0.2 * r * b.normal).any()
+    assert c.contains(b.points - 0.2 * r * b.normal).mean() > 0.98  # thin features may fail
+    assert np.all(b.physical_tag == -1)

@@ -1,0 +1,115 @@
+"""The CLI in-process: every output format, the report, determinism, and every bad input."""
+
+import json
+
+import meshio
+import numpy as np
+import pytest
+
+from packmesh import read_npz
+from packmesh.cli import main
+
+REPORT_KEYS = {
+    "geometry", "n_internal", "n_boundary", "radius", "container_volume", "packing_density",
+    "packing_density_container", "packing_density_bulk", "mean_coordination", "rattler_fraction",
+    "max_overlap_rate", "boundary_overlap_rate", "n_outside", "iterations", "converged", "seconds",
+    "seed", "parameters",
+}
+
+
+@pytest.fixture(scope="module")
+def packed(tmp_path_factory, geometries):
+    out = tmp_path_factory.mktemp("pack")
+    code = main(["pack", str(geometries / "cube.geo"), "-n", "150", "--seed", "5", "-o", str(out / "a.npz"),
+                 "--report", str(out / "a.json"), "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_report_matches_arrays(packed):
+    rep = json.loads((packed / "a.json").read_text())
+    assert REPORT_KEYS <= set(rep)
+    assert set(rep["boundary_overlap_rate"]) == {"min", "median", "max"}
+    cloud = read_npz(packed / "a.npz")
+    kind = cloud["kind"]
+    assert cloud["points"].shape == (len(kind), 3) and cloud["points"].dtype == np.float64
+    assert kind.dtype == np.int8 and cloud["surface_tag"].dtype == np.int32
+    assert np.count_nonzero(kind == 0) == rep["n_internal"] == 150
+    assert np.count_nonzero(kind == 1) == rep["n_boundary"]
+    assert np.all(cloud["normal"][kind == 0] == 0)
+    assert np.allclose(np.linalg.norm(cloud["normal"][kind == 1], axis=1), 1)
+    assert np.all(cloud["physical_tag"][kind == 1] >= 1)
+    assert rep["radius"] == pytest.approx(cloud["radius"][kind == 0].mean())
+    assert rep["seed"] == 5 and rep["converged"]
+
+
+def test_same_seed_identical_npz(packed, geometries, tmp_path):
+    main(["pack", str(geometries / "cube.geo"), "-n", "150", "--seed", "5", "-o", str(tmp_path / "b.npz"), "--quiet"])
+    assert (packed / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".vtk", ".xdmf", ".csv"])
+def test_formats(geometries, tmp_path, suffix, capsys):
+    out = tmp_path / f"c{suffix}"
+    assert main(["pack", str(geometries / "cube.geo"), "-n", "60", "-o", str(out), "--quiet"]) == 0
+    assert "packing density (envelope)" in capsys.readouterr().out
+    if suffix == ".csv":
+        head = out.read_text().splitlines()[0]
+        assert head == "x,y,z,radius,kind,nx,ny,nz,surface_tag,physical_tag"
+        data = np.loadtxt(out, delimiter=",", skiprows=1)
+        assert np.count_nonzero(data[:, 4] == 0) == 60
+    else:
+        mesh = meshio.read(out)
+        assert {"radius", "kind", "normal", "surface_tag", "physical_tag"} <= set(mesh.point_data)
+        assert np.count_nonzero(mesh.point_data["kind"] == 0) == 60
+        assert mesh.cells[0].type == "vertex" and len(mesh.cells[0].data) == len(mesh.points)
+    assert [p.name for p in tmp_path.iterdir()] == [out.name]
+
+
+def test_info(geometries, capsys):
+    assert main(["info", str(geometries / "two_blocks.geo"), "--spacing", "0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "volumes         1, 2" in out and "'right'" in out
+    assert f"n = {round(0.64 * 2.0 / (np.pi / 6 * 0.1**3))} spheres" in out
+
+
+def _fails(argv, capsys, code, message, tmp_path=None):
+    assert main(argv) == code if code == 1 else _usage(argv) == code
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert message in err, err
+    if tmp_path is not None:
+        assert list(tmp_path.iterdir()) == []
+
+
+def _usage(argv):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    return exc.value.code
+
+
+def test_bad_inputs(geometries, tmp_path, capsys):
+    cube = str(geometries / "cube.geo")
+    out = tmp_path / "out"
+    out.mkdir()
+    o = str(out / "x.vtu")
+    _fails(["pack", str(tmp_path / "missing.geo"), "-n", "10", "-o", o], capsys, 1, "missing.geo: no such file", out)
+    (tmp_path / "shape.obj").write_text("v 0 0 0\n")
+    _fails(["pack", str(tmp_path / "shape.obj"), "-n", "10", "-o", o], capsys, 1, "unsupported file type", out)
+    (tmp_path / "bad.geo").write_text("Point(1) = {0,0,0;\n")
+    _fails(["pack", str(tmp_path / "bad.geo"), "-n", "10", "-o", o], capsys, 1, "bad.geo:", out)
+    (tmp_path / "flat.geo").write_text('SetFactory("OpenCASCADE");\nRectangle(1) = {0,0,0,1,1};\n')
+    _fails(["pack", str(tmp_path / "flat.geo"), "-n", "10", "-o", o], capsys, 1, "no closed volume", out)
+    (tmp_path / "shell.geo").write_text('SystemCall "echo hi";\n')
+    _fails(["pack", str(tmp_path / "shell.geo"), "-n", "10", "-o", o], capsys, 1, "shell.geo:1: refusing", out)
+    (tmp_path / "open.stl").write_text(
+        "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid x\n"
+    )
+    _fails(["pack", str(tmp_path / "open.stl"), "-n", "10", "-o", o], capsys, 1, "not closed", out)
+    _fails(["pack", cube, "-n", "0", "-o", o], capsys, 2, "must be at least 1", out)
+    _fails(["pack", cube, "-n", "ten", "-o", o], capsys, 2, "not a whole number", out)
+    _fails(["pack", cube, "-n", "10", "--overlap", "1.5", "-o", o], capsys, 2, "between 0 and 1", out)
+    _fails(["pack", cube, "-n", "100000000000", "-o", o], capsys, 1, "GiB of memory", out)
+    _fails(["pack", cube, "-n", "10", "-o", str(out / "x.obj")], capsys, 1, "unknown output format", out)
+    _fails(["pack", cube, "-n", "10", "-o", str(tmp_path / "nodir" / "x.vtu")], capsys, 1, "does not exist", out)
+    _fails(["pack", cube], capsys, 2, "one of the arguments -n --radius is required", out)

@@ -1,0 +1,96 @@
+"""The engine on small packings: converged, no overlaps above tolerance, no escapes,
+densities and coordination in stated bands, and reproducible."""
+
+import numpy as np
+import pytest
+from conftest import inside_bracket, inside_cube
+
+import packmesh
+from packmesh.metrics import max_overlap_rate
+from packmesh.packing import growth_factor
+
+TOL = 2.0e-4
+
+
+def test_equations():
+    # eq. 5 at phi 0.64: n spheres of this radius fill 0.64 of the volume
+    r = packmesh.estimate_radius(2.0, 1000)
+    assert 1000 * 4 / 3 * np.pi * r**3 == pytest.approx(0.64 * 2.0)
+    # eq. 1: 1 + 0.2 / lg(k + 2)
+    assert growth_factor(0) == pytest.approx(1 + 0.2 / np.log10(2))
+    assert growth_factor(8) == pytest.approx(1.2)
+
+
+@pytest.fixture(scope="module", params=["fire", "paper"])
+def cube_packing(request, geometries):
+    return packmesh.pack(geometries / "cube.geo", 600, seed=1, method=request.param)
+
+
+def _check(p, inside):
+    rep = p.report
+    assert rep["converged"]
+    assert rep["max_overlap_rate"] < TOL * 1.0001
+    # an independent recomputation of the largest overlap from the arrays themselves
+    assert max_overlap_rate(p.centres, p.radius, p.boundary.points, p.boundary.radius) < TOL * 1.0001
+    assert inside(p.centres).all()
+    assert rep["n_outside"] == 0
+    assert rep["n_internal"] == len(p.centres)
+    assert rep["n_boundary"] == len(p.boundary)
+    solid = np.sum(4 / 3 * np.pi * p.radius**3)
+    assert rep["packing_density_container"] == pytest.approx(solid / rep["container_volume"])
+    assert rep["packing_density"] == pytest.approx(solid / rep["envelope_volume"])
+    assert rep["envelope_volume"] < rep["container_volume"]
+    assert rep["mean_coordination"] == pytest.approx(p.contacts_per_sphere.mean())
+    assert rep["rattler_fraction"] == pytest.approx(np.mean(p.contacts_per_sphere < 4))
+
+
+def test_cube_packing_quality(cube_packing):
+    _check(cube_packing, lambda x: inside_cube(x))
+    rep = cube_packing.report
+    # at n = 600 the walls dominate; bands measured over seeds with both methods
+    assert 0.56 < rep["packing_density"] < 0.65
+    assert 0.38 < rep["packing_density_container"] < 0.48
+    assert rep["mean_coordination"] > 4.8
+    assert rep["rattler_fraction"] < 0.15
+    # internal centres sit about one radius off the faces, held by the boundary spheres
+    assert inside_cube(cube_packing.centres, 0.5 * cube_packing.radius.mean()).all()
+
+
+def test_bracket_packing_no_escape(geometries):
+    p = packmesh.pack(geometries / "bracket.step", 600, seed=2)
+    _check(p, lambda x: inside_bracket(x))
+    assert 0.5 < p.report["packing_density"] < 0.65
+
+
+def test_multi_volume_selection_packs_one_block(geometries):
+    p = packmesh.pack(geometries / "two_blocks.geo", 300, volumes=[2], seed=3)
+    _check(p, lambda x: np.all((x > [1, 0, 0]) & (x < [2, 1, 1]), axis=1))
+
+
+def test_stl_packing(bracket_stl):
+    p = packmesh.pack(bracket_stl, 500, seed=4)
+    _check(p, lambda x: inside_bracket(x))
+
+
+def test_same_seed_same_packing(geometries):
+    a = packmesh.pack(geometries / "cube.geo", 200, seed=7)
+    b = packmesh.pack(geometries / "cube.geo", 200, seed=7)
+    c = packmesh.pack(geometries / "cube.geo", 200, seed=8)
+    assert np.array_equal(a.centres, b.centres) and np.array_equal(a.radius, b.radius)
+    assert not np.array_equal(a.centres, c.centres)
+
+
+def test_radius_instead_of_count(geometries):
+    p = packmesh.pack(geometries / "cube.geo", radius=0.08, seed=0)
+    assert p.report["n_internal"] == round(0.64 / (4 / 3 * np.pi * 0.08**3))
+
+
+def test_bad_parameters(geometries):
+    with pytest.raises(packmesh.InputError, match="overlap rate must be in"):
+        packmesh.pack(geometries / "cube.geo", 100, overlap=1.2)
+    with pytest.raises(packmesh.InputError, match="at least 1"):
+        packmesh.pack(geometries / "cube.geo", 0)
+    with pytest.raises(packmesh.InputError, match="unknown method"):
+        packmesh.pack(geometries / "cube.geo", 100, method="magic")
+    with pytest.raises(packmesh.ResourceError, match="GiB of memory"):
+        packmesh.pack(geometries / "cube.geo", 10**11)
