@@ -101,7 +101,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default="fire", help="relaxation method (default fire)")
     p.add_argument("--report", help="write the JSON report here")
     p.add_argument("--volume", type=int, action="append", metavar="TAG", help="pack only this volume (repeatable)")
-    p.add_argument("--physical", action="append", metavar="TAG_OR_NAME", help="pack only this physical volume (repeatable)")
+    p.add_argument("--physical", action="append", metavar="TAG_OR_NAME",
+                   help="pack only this physical volume (repeatable)")
     p.add_argument("--max-iterations", type=_positive_int, default=PackingParameters.max_iterations,
                    help="stop after this many relaxation iterations (default %(default)s)")
     p.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
@@ -127,7 +128,8 @@ def _summary(report: dict) -> str:
         ("mean coordination", f"{report['mean_coordination']:.3f}"),
         ("rattlers (< 4 contacts)", f"{100 * report['rattler_fraction']:.1f} %"),
         ("max overlap rate", f"{report['max_overlap_rate']:.2e}"),
-        ("boundary overlap min/median/max", "{min:.3f} / {median:.3f} / {max:.3f}".format(**report["boundary_overlap_rate"])),
+        ("boundary overlap min/median/max",
+         "{min:.3f} / {median:.3f} / {max:.3f}".format(**report["boundary_overlap_rate"])),
         ("centres outside", str(report["n_outside"])),
         ("iterations", f"{report['iterations']} ({'converged' if report['converged'] else 'NOT converged'})"),
         ("method / seed", f"{report['method']} / {report['seed']}"),

@@ -103,7 +103,8 @@ def test_bad_inputs(geometries, tmp_path, capsys):
     (tmp_path / "shell.geo").write_text('SystemCall "echo hi";\n')
     _fails(["pack", str(tmp_path / "shell.geo"), "-n", "10", "-o", o], capsys, 1, "shell.geo:1: refusing", out)
     (tmp_path / "open.stl").write_text(
-        "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid x\n"
+        "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+        "endloop\nendfacet\nendsolid x\n"
     )
     _fails(["pack", str(tmp_path / "open.stl"), "-n", "10", "-o", o], capsys, 1, "not closed", out)
     _fails(["pack", cube, "-n", "0", "-o", o], capsys, 2, "must be at least 1", out)
