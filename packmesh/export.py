@@ -77,6 +77,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         raise OutputError(f"{path}: cannot write ({exc.strerror})") from exc
     os.close(fd)
     tmp_path = Path(tmp)
+    # mkstemp makes the file private; give it the permissions a plain open() would
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_path, 0o666 & ~umask)
     try:
         yield tmp_path
         os.replace(tmp_path, path)

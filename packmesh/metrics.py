@@ -64,9 +64,10 @@ def envelope_volume(lattice: Lattice, boundary_points: np.ndarray, boundary_radi
     return float(np.count_nonzero(free) * lattice.weight)
 
 
-def wall_distance(points: np.ndarray, boundary_points: np.ndarray) -> np.ndarray:
-    """(K,) distance to the wall, measured to the nearest boundary sphere centre."""
-    d, _ = cKDTree(boundary_points).query(points, k=1)
+def wall_distance(points: np.ndarray, boundary_points: np.ndarray, upper: float = np.inf) -> np.ndarray:
+    """(K,) distance to the wall, measured to the nearest boundary sphere centre; ``inf``
+    beyond ``upper`` (a bound makes the search far from the wall cheap)."""
+    d, _ = cKDTree(boundary_points).query(points, k=1, distance_upper_bound=upper)
     return d
 
 
@@ -83,7 +84,8 @@ def bulk_density(
     Returns (density or None where the region has fewer than ``min_samples`` lattice points,
     region volume).
     """
-    far = wall_distance(lattice.points, boundary_points) > diameters * 2.0 * float(radius.mean())
+    reach = diameters * 2.0 * float(radius.mean())
+    far = wall_distance(lattice.points, boundary_points, upper=1.01 * reach) > reach
     region = lattice.points[far]
     volume = float(len(region) * lattice.weight)
     if len(region) < min_samples:

@@ -133,24 +133,31 @@ class OverlapSystem:
     def __init__(
         self, x: np.ndarray, r: np.ndarray, b: np.ndarray, rb: np.ndarray, skin: float, nb: np.ndarray | None = None
     ):
-        self.x = np.ascontiguousarray(x, dtype=np.float64)
+        # Coordinates are stored as (3, n) rows: gathers of 1-D rows are several times faster
+        # than fancy indexing of (n, 3) arrays, and the kernel is all gathers.
+        self.X = np.ascontiguousarray(np.asarray(x, dtype=np.float64).T)
         self.r = np.ascontiguousarray(r, dtype=np.float64)
-        self.b = np.ascontiguousarray(b, dtype=np.float64)
+        self.B = np.ascontiguousarray(np.asarray(b, dtype=np.float64).reshape(-1, 3).T)
         self.rb = np.ascontiguousarray(rb, dtype=np.float64)
-        self.nb = None if nb is None else np.ascontiguousarray(nb, dtype=np.float64)
-        self.n = len(self.x)
+        self.NB = None if nb is None else np.ascontiguousarray(np.asarray(nb, dtype=np.float64).T)
+        self.n = self.X.shape[1]
         self.skin_fraction = skin
-        self.btree = cKDTree(self.b) if len(self.b) else None
+        self.btree = cKDTree(self.B.T) if self.B.shape[1] else None
         self.rebuilds = 0
         self._build()
+
+    @property
+    def x(self) -> np.ndarray:
+        """(n, 3) view of the internal centres."""
+        return self.X.T
 
     def _build(self) -> None:
         self.skin = self.skin_fraction * float(self.r.max())
         rmax = float(self.r.max())
-        tree = cKDTree(self.x)
+        tree = cKDTree(self.X.T)
         pairs = tree.query_pairs(2.0 * rmax + self.skin, output_type="ndarray")
-        self.i = pairs[:, 0].astype(np.intp)
-        self.j = pairs[:, 1].astype(np.intp)
+        self.i = np.ascontiguousarray(pairs[:, 0], dtype=np.intp)
+        self.j = np.ascontiguousarray(pairs[:, 1], dtype=np.intp)
         if self.btree is not None:
             m = tree.sparse_distance_matrix(
                 self.btree, rmax + float(self.rb.max()) + self.skin, output_type="ndarray"
@@ -159,57 +166,70 @@ class OverlapSystem:
             self.bj = m["j"].astype(np.intp)
         else:
             self.bi = self.bj = np.zeros(0, dtype=np.intp)
-        self.x_ref = self.x.copy()
+        self.X_ref = self.X.copy()
         self.r_ref = self.r.copy()
         self.rebuilds += 1
 
     def refresh(self) -> None:
         """Rebuild the neighbour lists if any sphere moved or grew by more than half the skin."""
-        moved = np.sqrt(np.max(np.einsum("ij,ij->i", d := self.x - self.x_ref, d))) if self.n else 0.0
-        grown = float(np.max(self.r - self.r_ref)) if self.n else 0.0
+        if self.n == 0:
+            return
+        d = self.X - self.X_ref
+        moved = math.sqrt(float(np.max(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])))
+        grown = float(np.max(self.r - self.r_ref))
         if 2.0 * (moved + max(grown, 0.0)) > self.skin:
             self._build()
 
-    def overlaps(self):
-        """Active contacts: (i, j, unit vector j->i, overlap, overlap rate), internal and boundary."""
-        x, r = self.x, self.r
-        d = x[self.i] - x[self.j]
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-        rs = r[self.i] + r[self.j]
+    def _internal_terms(self):
+        """Overlapping internal pairs: (i, j, force on i (3, P), overlap, overlap rate)."""
+        X, i, j = self.X, self.i, self.j
+        dx = [np.take(X[k], i) - np.take(X[k], j) for k in range(3)]
+        d2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
+        rs = np.take(self.r, i) + np.take(self.r, j)
+        a = np.flatnonzero(d2 < rs * rs)
+        dist = np.sqrt(d2[a])
+        rs = rs[a]
         ov = rs - dist
-        a = ov > 0
-        db = x[self.bi] - self.b[self.bj]
-        distb = np.sqrt(np.einsum("ij,ij->i", db, db))
-        rsb = r[self.bi] + self.rb[self.bj]
-        ovb = rsb - distb
-        ub = db / np.maximum(distb, 1e-300)[:, None]
-        if self.nb is not None:
-            nrm = self.nb[self.bj]
-            out = np.einsum("ij,ij->i", db, nrm)
+        w = ov / np.maximum(dist, 1e-300)
+        return i[a], j[a], np.stack([c[a] * w for c in dx]), ov, ov / rs
+
+    def _boundary_terms(self):
+        """Overlapping internal-boundary pairs: (i, force on i (3, Q), overlap, overlap rate)."""
+        X, B, i, j = self.X, self.B, self.bi, self.bj
+        dx = [np.take(X[k], i) - np.take(B[k], j) for k in range(3)]
+        d2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
+        rs = np.take(self.r, i) + np.take(self.rb, j)
+        active = d2 < rs * rs
+        if self.NB is not None:
+            nrm = [np.take(self.NB[k], j) for k in range(3)]
+            out = dx[0] * nrm[0] + dx[1] * nrm[1] + dx[2] * nrm[2]
             behind = out > 0.0
-            if behind.any():
-                ub[behind] = -nrm[behind]
-                ovb[behind] = rsb[behind] + out[behind]
-        ab = ovb > 0
-        return (
-            (self.i[a], self.j[a], d[a] / np.maximum(dist[a], 1e-300)[:, None], ov[a], ov[a] / rs[a]),
-            (self.bi[ab], ub[ab], ovb[ab], ovb[ab] / rsb[ab]),
-        )
+            active |= behind
+        a = np.flatnonzero(active)
+        dist = np.sqrt(d2[a])
+        rs_a = rs[a]
+        ov = rs_a - dist
+        w = ov / np.maximum(dist, 1e-300)
+        f = np.stack([c[a] * w for c in dx])
+        if self.NB is not None:
+            back = np.flatnonzero(behind[a])
+            if len(back):
+                ov[back] = rs_a[back] + out[a][back]
+                f[:, back] = -np.stack([c[a][back] for c in nrm]) * ov[back]
+        return i[a], f, ov, ov / rs_a
 
     def forces(self) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """Overlap forces F (n, 3) = -grad E, contact counts (n,), molr and energy E."""
-        (i, j, u, ov, rate), (bi, ub, ovb, rateb) = self.overlaps()
+        """Overlap forces F (3, n) = -grad E, contact counts (n,), molr and energy E."""
+        i, j, f, ov, rate = self._internal_terms()
+        bi, fb, ovb, rateb = self._boundary_terms()
         n = self.n
-        f = np.empty((n, 3))
-        w, wb = u * ov[:, None], ub * ovb[:, None]
+        force = np.empty((3, n))
         for k in range(3):
-            f[:, k] = (
-                np.bincount(i, w[:, k], n) - np.bincount(j, w[:, k], n) + np.bincount(bi, wb[:, k], n)
-            )
+            force[k] = np.bincount(i, f[k], n) - np.bincount(j, f[k], n) + np.bincount(bi, fb[k], n)
         count = np.bincount(i, minlength=n) + np.bincount(j, minlength=n) + np.bincount(bi, minlength=n)
         molr = max(float(rate.max(initial=0.0)), float(rateb.max(initial=0.0)))
         energy = 0.5 * (float(ov @ ov) + float(ovb @ ovb))
-        return f, count, molr, energy
+        return force, count, molr, energy
 
     def density(self, region_volume: float) -> float:
         return float((4.0 / 3.0) * math.pi * np.sum(self.r**3) / region_volume)
@@ -226,7 +246,7 @@ class _WallGuard:
 
     def __init__(self, inside: Callable[[np.ndarray], np.ndarray], x: np.ndarray, every: int = 20):
         self.inside = inside
-        self.safe = x.copy()
+        self.safe = x.copy()  # (3, n), like OverlapSystem.X
         self.every = every
         self.returns = 0
 
@@ -237,11 +257,11 @@ class _WallGuard:
         ok = self.inside(system.x[cand])
         out = cand[~ok]
         if len(out):
-            system.x[out] = self.safe[out]
+            system.X[:, out] = self.safe[:, out]
             if velocities is not None:
-                velocities[out] = 0.0
+                velocities[:, out] = 0.0
             self.returns += len(out)
-        self.safe[cand[ok]] = system.x[cand[ok]]
+        self.safe[:, cand[ok]] = system.X[:, cand[ok]]
 
 
 class _Run:
@@ -293,7 +313,7 @@ def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float |
         f, count, molr, _ = system.forces()
         if molr < run.p.molr_tol:
             return molr
-        system.x += f / np.maximum(count, 1)[:, None]
+        system.X += f / np.maximum(count, 1)
         run.tick(system, molr)
         if run.exhausted or (stall is not None and molr > prev * (1.0 - stall)):
             break
@@ -310,7 +330,7 @@ class _Fire:
     F_INC, F_DEC, ALPHA0, F_ALPHA = 1.1, 0.5, 0.1, 0.99
 
     def __init__(self, n: int):
-        self.v = np.zeros((n, 3))
+        self.v = np.zeros((3, n))
         self.reset()
 
     def reset(self) -> None:
@@ -330,7 +350,7 @@ class _Fire:
             self.positive = 0
             self.dt *= self.F_DEC
             self.alpha = self.ALPHA0
-            system.x -= 0.5 * self.dt * self.v
+            system.X -= 0.5 * self.dt * self.v
             self.v[:] = 0.0
         self.v += self.dt * f
         vnorm = math.sqrt(float(np.einsum("ij,ij->", self.v, self.v)))
@@ -344,7 +364,7 @@ class _Fire:
         big = float(np.max(np.abs(dx))) if len(dx) else 0.0
         if big > cap:
             dx *= cap / big
-        system.x += dx
+        system.X += dx
 
 
 def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int, settle: bool) -> float:
@@ -358,7 +378,7 @@ def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int, se
         if molr < run.p.molr_tol:
             return molr
         if settle:
-            fmax = math.sqrt(float(np.max(np.einsum("ij,ij->i", f, f))))
+            fmax = math.sqrt(float(np.max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])))
             if fmax < run.p.fire_force_tol * molr * 2.0 * rmean:
                 return molr
         fire.step(system, f)
@@ -423,7 +443,7 @@ def relax_and_shrink(
     n = len(x0)
     r0 = np.full(n, p.initial_radius_factor * final_radius_estimate)
     system = OverlapSystem(x0.copy(), r0, boundary_points, boundary_radius, p.skin, boundary_normal)
-    guard = _WallGuard(inside, system.x) if inside is not None else None
+    guard = _WallGuard(inside, system.X) if inside is not None else None
     run = _Run(p, region_volume, progress, guard)
     fire = _Fire(n) if p.method == "fire" else None
     run.velocities = fire.v if fire is not None else None
@@ -464,7 +484,7 @@ def relax_and_shrink(
     if progress is not None:
         progress(run.phase, run.iterations, molr, system.density(region_volume))
     return EngineResult(
-        positions=system.x,
+        positions=np.ascontiguousarray(system.x),
         radius=system.r,
         iterations=run.iterations,
         phase_iterations=run.phase_iterations,

@@ -114,3 +114,13 @@ def test_bad_inputs(geometries, tmp_path, capsys):
     _fails(["pack", cube, "-n", "10", "-o", str(out / "x.obj")], capsys, 1, "unknown output format", out)
     _fails(["pack", cube, "-n", "10", "-o", str(tmp_path / "nodir" / "x.vtu")], capsys, 1, "does not exist", out)
     _fails(["pack", cube], capsys, 2, "one of the arguments -n --radius is required", out)
+
+
+def test_example_pack_bracket(tmp_path):
+    import runpy
+    from pathlib import Path
+
+    example = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "pack_bracket.py"))
+    rep = example["main"](["--n", "300", "--out", str(tmp_path)])
+    assert rep["converged"] and rep["n_outside"] == 0
+    assert {"bracket.vtu", "bracket.npz", "bracket.json"} <= {p.name for p in tmp_path.iterdir()}

@@ -112,3 +112,24 @@ def test_bad_files(tmp_path):
     flat.write_text('SetFactory("OpenCASCADE");\nRectangle(1) = {0,0,0,1,1};\n')
     with pytest.raises(GeometryError, match=r"flat\.geo: no closed volume"):
         load_geometry(flat)
+
+
+@pytest.mark.parametrize("suffix", [".brep", ".iges", ".msh"])
+def test_other_input_formats(geometries, tmp_path, suffix):
+    import gmsh
+
+    out = tmp_path / f"bracket{suffix}"
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(str(geometries / "bracket.geo"))
+        if suffix == ".msh":  # a closed surface mesh
+            gmsh.option.setNumber("Mesh.MeshSizeMax", 0.04)
+            gmsh.option.setNumber("Mesh.SaveAll", 1)
+            gmsh.model.mesh.generate(2)
+        gmsh.write(str(out))
+    finally:
+        gmsh.finalize()
+    c = load_geometry(out)
+    assert c.discrete == (suffix == ".msh")
+    assert c.volume == pytest.approx(BRACKET_VOLUME, rel=5e-3)
