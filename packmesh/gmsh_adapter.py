@@ -199,7 +199,26 @@ def load(path: Path, allow_shell: bool = False) -> ModelInfo:
         gmsh.logger.stop()
     if errors:
         raise GeometryError(f"{path}: {errors[-1].removeprefix('Error: ').strip()}")
+    if suffix in CAD_SUFFIXES and not gmsh.model.getEntities(3):
+        _sew_volume()
     return describe(discrete=suffix in DISCRETE_SUFFIXES)
+
+
+def _sew_volume() -> None:
+    """Make a volume of the surfaces of a CAD file that has none (IGES often carries faces only)."""
+    surfaces = [t for _, t in gmsh.model.getEntities(2)]
+    if not surfaces:
+        return
+    try:
+        # sew the faces into shared edges first, then close the shell into a solid
+        gmsh.model.occ.healShapes([], 1e-6, True, True, True, True, True)
+        gmsh.model.occ.synchronize()
+        if not gmsh.model.getEntities(3):
+            loop = gmsh.model.occ.addSurfaceLoop([t for _, t in gmsh.model.getEntities(2)], sewing=True)
+            gmsh.model.occ.addVolume([loop])
+            gmsh.model.occ.synchronize()
+    except Exception:  # not a closed shell: the caller reports "no closed volume"
+        gmsh.model.occ.synchronize()
 
 
 def describe(discrete: bool = False) -> ModelInfo:

@@ -114,15 +114,20 @@ def test_bad_files(tmp_path):
         load_geometry(flat)
 
 
-@pytest.mark.parametrize("suffix", [".brep", ".iges", ".msh"])
-def test_other_input_formats(geometries, tmp_path, suffix):
+@pytest.mark.parametrize(
+    "name, suffix, volume",
+    [("bracket", ".brep", BRACKET_VOLUME), ("bracket", ".msh", BRACKET_VOLUME), ("cube", ".iges", 1.0)],
+)
+def test_other_input_formats(geometries, tmp_path, name, suffix, volume):
+    """BREP keeps the solid; IGES (as OpenCASCADE writes it) carries faces only, which are sewn
+    into a solid; a .msh surface mesh is read as triangles."""
     import gmsh
 
-    out = tmp_path / f"bracket{suffix}"
+    out = tmp_path / f"{name}{suffix}"
     gmsh.initialize(readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.open(str(geometries / "bracket.geo"))
+        gmsh.open(str(geometries / f"{name}.geo"))
         if suffix == ".msh":  # a closed surface mesh
             gmsh.option.setNumber("Mesh.MeshSizeMax", 0.04)
             gmsh.option.setNumber("Mesh.SaveAll", 1)
@@ -132,4 +137,4 @@ def test_other_input_formats(geometries, tmp_path, suffix):
         gmsh.finalize()
     c = load_geometry(out)
     assert c.discrete == (suffix == ".msh")
-    assert c.volume == pytest.approx(BRACKET_VOLUME, rel=5e-3)
+    assert c.volume == pytest.approx(volume, rel=5e-3)
