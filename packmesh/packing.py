@@ -92,7 +92,7 @@ class EngineResult:
     positions: (n, 3) internal centres; radius: (n,) internal radii; iterations: relaxation
     iterations in all; phase_iterations: per phase; converged: molr < molr_tol reached;
     molr: final largest overlap rate; shrink_steps: number of eq. 4 steps; wall_returns:
-    times a sphere that crossed the wall was put back.
+    times a sphere that crossed the wall was put back; neighbour_rebuilds: Verlet list builds.
     """
 
     positions: np.ndarray
@@ -103,6 +103,7 @@ class EngineResult:
     molr: float
     shrink_steps: int
     wall_returns: int = 0
+    neighbour_rebuilds: int = 0
     history: list[tuple[int, float, float]] = field(default_factory=list)
 
 
@@ -448,9 +449,9 @@ def relax_and_shrink(
     fire = _Fire(n) if p.method == "fire" else None
     run.velocities = fire.v if fire is not None else None
 
-    # Pre-expansion: the cap is the radius at which the density reaches phi0 exactly.
-    r_target = (3.0 * p.phi0 * region_volume / (4.0 * math.pi * np.sum(np.ones(n)))) ** (1.0 / 3.0)
-    scale_target = r_target / float(r0.mean())
+    # Pre-expansion: the cap is the common scale at which the density reaches phi0 exactly.
+    scale_target = (3.0 * p.phi0 * region_volume / (4.0 * math.pi * float(np.sum(r0**3)))) ** (1.0 / 3.0)
+    r_target = scale_target * float(r0.mean())
     scale = 1.0
     run.phase = "pre-expansion"
     k = 0
@@ -479,6 +480,7 @@ def relax_and_shrink(
         molr, shrinks = _fire_jam(system, run, fire, _GIVE_UP * r_target)
     if guard is not None:
         guard.check(system, run.velocities, everyone=True)
+        system.refresh()
         molr = system.forces()[2]
     converged = molr < p.molr_tol
     if progress is not None:
@@ -492,5 +494,6 @@ def relax_and_shrink(
         molr=float(molr),
         shrink_steps=shrinks,
         wall_returns=guard.returns if guard is not None else 0,
+        neighbour_rebuilds=system.rebuilds,
         history=run.history,
     )

@@ -210,6 +210,7 @@ def pack(
         "phase_iterations": result.phase_iterations,
         "shrink_steps": result.shrink_steps,
         "wall_returns": result.wall_returns,
+        "neighbour_rebuilds": result.neighbour_rebuilds,
         "converged": bool(result.converged),
         "seconds": round(time.perf_counter() - t_start, 3),
         "phase_seconds": seconds,

@@ -29,16 +29,18 @@ def geometries() -> Path:
     return GEOMETRIES
 
 
-def write_surface_stl(geo: Path, out: Path, size: float = 0.05) -> Path:
-    """Mesh ``geo``'s surfaces with gmsh and save them as an STL (all elements, no physical filter)."""
+def gmsh_export(geo: Path, out: Path, size: float | None = None) -> Path:
+    """Convert ``geo`` with gmsh to ``out`` (format by suffix); with ``size``, mesh its surfaces
+    first and save every element (no physical-group filter), as for an STL or ``.msh``."""
     gmsh.initialize(readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.open(str(geo))
-        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
-        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 48)
-        gmsh.option.setNumber("Mesh.SaveAll", 1)
-        gmsh.model.mesh.generate(2)
+        if size is not None:
+            gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+            gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 48)
+            gmsh.option.setNumber("Mesh.SaveAll", 1)
+            gmsh.model.mesh.generate(2)
         gmsh.write(str(out))
     finally:
         gmsh.finalize()
@@ -47,4 +49,4 @@ def write_surface_stl(geo: Path, out: Path, size: float = 0.05) -> Path:
 
 @pytest.fixture(scope="session")
 def bracket_stl(tmp_path_factory, geometries) -> Path:
-    return write_surface_stl(geometries / "bracket.geo", tmp_path_factory.mktemp("stl") / "bracket.stl")
+    return gmsh_export(geometries / "bracket.geo", tmp_path_factory.mktemp("stl") / "bracket.stl", 0.05)

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import BRACKET_VOLUME, inside_bracket, inside_cube
+from conftest import BRACKET_VOLUME, gmsh_export, inside_bracket, inside_cube
 
 from packmesh import GeometryError, InputError, UnsafeGeometryError, load_geometry
 
@@ -121,20 +121,7 @@ def test_bad_files(tmp_path):
 def test_other_input_formats(geometries, tmp_path, name, suffix, volume):
     """BREP keeps the solid; IGES (as OpenCASCADE writes it) carries faces only, which are sewn
     into a solid; a .msh surface mesh is read as triangles."""
-    import gmsh
-
-    out = tmp_path / f"{name}{suffix}"
-    gmsh.initialize(readConfigFiles=False, interruptible=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.open(str(geometries / f"{name}.geo"))
-        if suffix == ".msh":  # a closed surface mesh
-            gmsh.option.setNumber("Mesh.MeshSizeMax", 0.04)
-            gmsh.option.setNumber("Mesh.SaveAll", 1)
-            gmsh.model.mesh.generate(2)
-        gmsh.write(str(out))
-    finally:
-        gmsh.finalize()
+    out = gmsh_export(geometries / f"{name}.geo", tmp_path / f"{name}{suffix}", 0.04 if suffix == ".msh" else None)
     c = load_geometry(out)
     assert c.discrete == (suffix == ".msh")
     assert c.volume == pytest.approx(volume, rel=5e-3)
