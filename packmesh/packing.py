@@ -51,6 +51,8 @@ class PackingParameters:
     step; stall_rate: ``paper`` shrinks once molr falls by less than this fraction per
     iteration; fire_beta: shrink factor of eq. 4 for ``fire``; fire_force_tol: ``fire``
     shrinks once the largest force is below this fraction of the largest overlap;
+    fire_bracket: ``fire`` stops bisecting the jamming radius once the bracket's relative
+    width is below this (an eighth of the contact tolerance by default);
     max_relax_per_shrink: cap on iterations between shrink steps; max_iterations: cap on
     the whole run; skin: Verlet skin as a fraction of the radius.
     """
@@ -67,6 +69,7 @@ class PackingParameters:
     stall_rate: float = 1.0e-4
     fire_beta: float = 0.3
     fire_force_tol: float = 0.02
+    fire_bracket: float = 2.5e-4
     max_relax_per_shrink: int = 2000
     max_iterations: int = 200_000
     skin: float = 0.3
@@ -75,7 +78,7 @@ class PackingParameters:
         if self.method not in METHODS:
             raise InputError(f"unknown method '{self.method}' (use one of {', '.join(METHODS)})")
         for name in ("phi_estimate", "initial_radius_factor", "growth", "phi0", "beta", "molr_tol",
-                     "contact_tol", "stall_rate", "fire_beta", "fire_force_tol", "skin"):
+                     "contact_tol", "stall_rate", "fire_beta", "fire_force_tol", "fire_bracket", "skin"):
             if not getattr(self, name) > 0:
                 raise InputError(f"parameter {name} must be positive, got {getattr(self, name)}")
         if self.relax_per_expansion < 1 or self.max_relax_per_shrink < 1 or self.max_iterations < 1:
@@ -394,8 +397,8 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
 
     From above, eq. 4 with ``fire_beta``. Once a shrink step has overshot (the minimum has
     molr < molr_tol), the jamming radius is bracketed and the radius is bisected until the
-    bracket is narrower than half the contact tolerance, so the accepted state (the lower
-    end, overlaps below molr_tol) sits within the contact tolerance of jamming.
+    bracket is narrower than ``fire_bracket``, so the accepted state (the lower end,
+    overlaps below molr_tol) sits within the contact tolerance of jamming.
     Gives up (unconverged) if the mean radius falls below ``r_min``.
     Returns (molr, radius changes).
     """
@@ -412,7 +415,7 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
             new = scale * (1.0 - p.fire_beta * molr) if lo is None else math.sqrt(lo * hi)
         else:
             lo = scale
-            if hi is None or hi / lo - 1.0 < 0.5 * p.contact_tol:
+            if hi is None or hi / lo - 1.0 < p.fire_bracket:
                 return molr, steps
             new = math.sqrt(lo * hi)
         system.r *= new / scale

@@ -124,3 +124,24 @@ def test_example_pack_bracket(tmp_path):
     rep = example["main"](["--n", "300", "--out", str(tmp_path)])
     assert rep["converged"] and rep["n_outside"] == 0
     assert {"bracket.vtu", "bracket.npz", "bracket.json"} <= {p.name for p in tmp_path.iterdir()}
+
+
+def test_physical_selection_from_cli(geometries, tmp_path):
+    out = tmp_path / "right.npz"
+    assert main(["pack", str(geometries / "two_blocks.geo"), "-n", "120", "--physical", "right",
+                 "-o", str(out), "--quiet"]) == 0
+    cloud = read_npz(out)
+    inner = cloud["points"][cloud["kind"] == 0]
+    assert np.all((inner > [1, 0, 0]) & (inner < [2, 1, 1]))
+    # the face shared with the left block is a wall of the right block: boundary nodes on x = 1
+    assert np.any(np.abs(cloud["points"][cloud["kind"] == 1][:, 0] - 1.0) < 1e-9)
+
+
+def test_example_inside_benchmark(capsys):
+    import runpy
+    from pathlib import Path
+
+    example = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "inside_benchmark.py"))
+    rows = example["main"](["--sizes", "2000", "--shapes", "cube.geo"])
+    assert len(rows) == 1 and rows[0]["points"] == 2000 and rows[0]["seconds"] > 0
+    assert "ratio" in capsys.readouterr().out
