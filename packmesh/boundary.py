@@ -31,8 +31,8 @@ class BoundarySpheres:
     (angle-weighted mean of the adjacent triangles, so diagonal on edges and corners);
     surface_tag: (m,) int32 surface entity of each node (the smallest adjacent tag on edges
     and corners); physical_tag: (m,) int32 physical group of that surface, -1 where none;
-    triangles: (t, 3) outward-oriented surface triangles on the nodes; mesh_size: the gmsh
-    size used.
+    triangles: (t, 3) outward-oriented surface triangles on the nodes (empty for sampled STL
+    and ``.msh`` walls); mesh_size: the gmsh size used (the sampling distance for those).
     """
 
     points: np.ndarray

@@ -9,7 +9,8 @@ shapes, cavities and several volumes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,6 @@ class Container:
     physical_groups: list[tuple[int, int, str, tuple[int, ...]]]
     discrete: bool
     allow_shell: bool = False
-    _locator: _RayLocator | None = field(default=None, repr=False, compare=False)
 
     @property
     def bbox(self) -> np.ndarray:
@@ -82,10 +82,13 @@ class Container:
     def surface_area(self) -> float:
         return self.wall.area()
 
+    @cached_property
+    def _locator(self) -> _RayLocator:
+        return _RayLocator(self.wall.vertices, self.wall.triangles)
+
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(M,) bool: whether each of the (M, 3) points lies inside the container."""
-        assert self._locator is not None
-        return self._locator.winding(np.asarray(points, dtype=float)) > 0
+        return self._locator.winding(np.asarray(points, dtype=float).reshape(-1, 3)) > 0
 
 
 def _generic_rotation() -> np.ndarray:
@@ -337,7 +340,7 @@ def load(
         volume, method = wall.enclosed_volume(), "surface mesh"
     if not volume > 0:
         raise GeometryError(f"{path}: the surface encloses no volume")
-    container = Container(
+    return Container(
         source=path,
         wall=wall,
         volume=volume,
@@ -349,8 +352,6 @@ def load(
         discrete=info.discrete,
         allow_shell=allow_shell,
     )
-    object.__setattr__(container, "_locator", _RayLocator(wall.vertices, wall.triangles))
-    return container
 
 
 def _oriented_wall(mesh: gmsh_adapter.SurfaceMesh) -> Wall:

@@ -7,7 +7,6 @@ gmsh's camelCase API stays in here. Everything is wrapped in :func:`session`, so
 from __future__ import annotations
 
 import contextlib
-import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -243,15 +242,6 @@ def describe(discrete: bool = False) -> ModelInfo:
             occ_volume = {}
             break
     return ModelInfo(volumes, surfaces, surface_volumes, groups, bbox, occ_volume, discrete)
-
-
-def classify_discrete(angle_deg: float = 40.0) -> None:
-    """Split a discrete (STL) surface at sharp edges into patches gmsh can remesh."""
-    try:
-        gmsh.model.mesh.classifySurfaces(math.radians(angle_deg), True, True, math.pi)
-        gmsh.model.mesh.createGeometry()
-    except Exception as exc:
-        raise GeometryError(f"cannot reparametrise the surface mesh: {_last_error(exc)}") from exc
 
 
 def current_triangles() -> SurfaceMesh:
