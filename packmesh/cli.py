@@ -1,7 +1,8 @@
 """Command line: ``packmesh pack`` and ``packmesh info``.
 
 Only this module turns packmesh exceptions into one-line messages and exit codes:
-1 for bad input or a failed run, 2 for usage errors.
+1 for bad input or a failed run, 2 for usage errors, 3 for a run that wrote its results but
+did not converge.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from typing import NoReturn, TextIO
 from . import __version__, export, geometry, pipeline
 from .errors import OutputError, PackmeshError
 from .packing import METHODS, PackingParameters
+
+# Exit code of a run that finished and wrote its files but did not converge.
+EXIT_NOT_CONVERGED = 3
 
 
 class _Parser(argparse.ArgumentParser):
@@ -167,6 +171,15 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     if args.report:
         export.write_json(args.report, result.report)
     print(_summary(result.report))
+    rep = result.report
+    if not rep["converged"]:
+        print(
+            f"packmesh: warning: {rep['geometry']}: not converged after {rep['iterations']} iterations "
+            f"(largest overlap rate {rep['max_overlap_rate']:.3g}); parts of the container thinner than "
+            f"about four sphere radii ({4 * rep['boundary_radius']:.3g}) cannot hold a sphere: use a larger -n",
+            file=sys.stderr,
+        )
+        return EXIT_NOT_CONVERGED
     return 0
 
 

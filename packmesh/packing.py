@@ -34,9 +34,11 @@ from .errors import InputError
 METHODS = ("fire", "paper")
 
 Progress = Callable[[str, int, float, float], None]
-# A run whose radii shrink below this fraction of the pre-expansion radius has failed
-# (something keeps an overlap open); it stops and reports itself unconverged.
-_GIVE_UP = 0.5
+# A run whose radii shrink below this fraction of the pre-expansion radius has failed: some
+# overlap cannot be resolved, typically a sphere squeezed between walls closer than about
+# four radii. A jammed packing ends near 0.93 of that radius; the run stops and reports
+# itself unconverged.
+_GIVE_UP = 0.75
 
 
 @dataclass(frozen=True)
@@ -95,7 +97,8 @@ class EngineResult:
     positions: (n, 3) internal centres; radius: (n,) internal radii; iterations: relaxation
     iterations in all; phase_iterations: per phase; converged: molr < molr_tol reached;
     molr: final largest overlap rate; shrink_steps: number of eq. 4 steps; wall_returns:
-    times a sphere that crossed the wall was put back; neighbour_rebuilds: Verlet list builds.
+    times a sphere that crossed the wall was put back; neighbour_rebuilds: Verlet list builds;
+    removed: start indices of spheres removed as trapped between facing walls.
     """
 
     positions: np.ndarray
@@ -107,6 +110,7 @@ class EngineResult:
     shrink_steps: int
     wall_returns: int = 0
     neighbour_rebuilds: int = 0
+    removed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
     history: list[tuple[int, float, float]] = field(default_factory=list)
 
 
@@ -129,13 +133,23 @@ class OverlapSystem:
     b: (m, 3) boundary centres; rb: (m,) boundary radii; nb: (m, 3) outward wall normals
     at the boundary centres, or None.
 
-    With normals the wall is one-sided: an internal centre that has got past a boundary
-    centre's tangent plane (which the paper's symmetric push would drive further out) is
-    pushed back along the inward normal to the touching depth instead.
+    With normals and a point-in-container test ``inside`` the wall is one-sided: an internal
+    centre that is outside the container (the paper's symmetric push would drive it further
+    out) is pushed back along the inward normal of each boundary sphere it is behind, to the
+    touching depth. Only centres behind some boundary sphere's tangent plane are tested, so
+    the test runs on few points; concave edges, where interior points lie behind tangent
+    planes, are handled correctly because the test is exact.
     """
 
     def __init__(
-        self, x: np.ndarray, r: np.ndarray, b: np.ndarray, rb: np.ndarray, skin: float, nb: np.ndarray | None = None
+        self,
+        x: np.ndarray,
+        r: np.ndarray,
+        b: np.ndarray,
+        rb: np.ndarray,
+        skin: float,
+        nb: np.ndarray | None = None,
+        inside: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         # Coordinates are stored as (3, n) rows: gathers of 1-D rows are several times faster
         # than fancy indexing of (n, 3) arrays, and the kernel is all gathers.
@@ -143,8 +157,11 @@ class OverlapSystem:
         self.r = np.ascontiguousarray(r, dtype=np.float64)
         self.B = np.ascontiguousarray(np.asarray(b, dtype=np.float64).reshape(-1, 3).T)
         self.rb = np.ascontiguousarray(rb, dtype=np.float64)
-        self.NB = None if nb is None else np.ascontiguousarray(np.asarray(nb, dtype=np.float64).T)
+        self.NB = None if nb is None or inside is None else np.ascontiguousarray(np.asarray(nb, dtype=np.float64).T)
+        self.inside = inside
         self.n = self.X.shape[1]
+        self.ids = np.arange(self.n)  # original index of each sphere still in the system
+        self.X_start = self.X[0].copy()
         self.skin_fraction = skin
         self.btree = cKDTree(self.B.T) if self.B.shape[1] else None
         self.rebuilds = 0
@@ -208,6 +225,10 @@ class OverlapSystem:
             nrm = [np.take(self.NB[k], j) for k in range(3)]
             out = dx[0] * nrm[0] + dx[1] * nrm[1] + dx[2] * nrm[2]
             behind = out > 0.0
+            if behind.any():
+                cand = np.unique(i[behind])
+                escaped = cand[~self.inside(self.X[:, cand].T)]
+                behind &= np.isin(i, escaped)
             active |= behind
         a = np.flatnonzero(active)
         dist = np.sqrt(d2[a])
@@ -221,6 +242,44 @@ class OverlapSystem:
                 ov[back] = rs_a[back] + out[a][back]
                 f[:, back] = -np.stack([c[a][back] for c in nrm]) * ov[back]
         return i[a], f, ov, ov / rs_a
+
+    def trapped(self, molr: float) -> np.ndarray:
+        """Spheres squeezed between facing walls that hold the largest overlap open.
+
+        A sphere whose overlapping boundary neighbours have opposing normals (their mean
+        normal is shorter than 0.5: facing walls, not a corner) and whose boundary overlap
+        rate is at least half of ``molr`` sits in a part of the container thinner than two
+        boundary radii plus its diameter; no relaxation or shrink step short of collapsing
+        the whole packing frees it. Returns their indices.
+        """
+        if self.NB is None or len(self.bi) == 0:
+            return np.zeros(0, dtype=np.intp)
+        X, B, i, j = self.X, self.B, self.bi, self.bj
+        d2 = sum((np.take(X[k], i) - np.take(B[k], j)) ** 2 for k in range(3))
+        rs = np.take(self.r, i) + np.take(self.rb, j)
+        a = np.flatnonzero(d2 < rs * rs)
+        if len(a) == 0:
+            return np.zeros(0, dtype=np.intp)
+        ia, ja = i[a], j[a]
+        rate = (rs[a] - np.sqrt(d2[a])) / rs[a]
+        n = self.n
+        count = np.bincount(ia, minlength=n)
+        mean = np.stack([np.bincount(ia, np.take(self.NB[k], ja), n) for k in range(3)]) / np.maximum(count, 1)
+        worst = np.zeros(n)
+        np.maximum.at(worst, ia, rate)
+        facing = (count >= 2) & (np.sqrt((mean * mean).sum(0)) < 0.5)
+        return np.flatnonzero(facing & (worst >= 0.5 * molr))
+
+    def drop(self, idx: np.ndarray) -> np.ndarray:
+        """Remove the spheres ``idx``; returns the (n_old,) mask of those kept."""
+        keep = np.ones(self.n, dtype=bool)
+        keep[idx] = False
+        self.X = np.ascontiguousarray(self.X[:, keep])
+        self.r = self.r[keep].copy()
+        self.ids = self.ids[keep]
+        self.n = int(keep.sum())
+        self._build()
+        return keep
 
     def forces(self) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Overlap forces F (3, n) = -grad E, contact counts (n,), molr and energy E."""
@@ -302,6 +361,26 @@ class _Run:
     @property
     def exhausted(self) -> bool:
         return self.iterations >= self.p.max_iterations
+
+
+# At most this share of the spheres is removed as trapped; beyond it the container is too thin
+# for the sphere size as a whole, and the run is left to report itself unconverged.
+_MAX_TRAPPED_SHARE = 0.02
+
+
+def _remove_trapped(system: OverlapSystem, run: _Run, fire: _Fire | None, molr: float) -> bool:
+    """Remove spheres trapped between facing walls (see OverlapSystem.trapped); True if any."""
+    idx = system.trapped(molr)
+    n0 = len(system.X_start)
+    if len(idx) == 0 or n0 - system.n + len(idx) > _MAX_TRAPPED_SHARE * n0:
+        return False
+    keep = system.drop(idx)
+    if fire is not None:
+        fire.v = np.ascontiguousarray(fire.v[:, keep])
+        run.velocities = fire.v
+    if run.guard is not None:
+        run.guard.safe = np.ascontiguousarray(run.guard.safe[:, keep])
+    return True
 
 
 def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float | None) -> float:
@@ -410,6 +489,9 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
         molr = _fire_relax(system, run, fire, p.max_relax_per_shrink, settle=True)
         if run.exhausted or system.r.mean() < r_min:
             return molr, steps
+        if molr >= p.molr_tol and _remove_trapped(system, run, fire, molr):
+            fire.reset()
+            continue
         if molr >= p.molr_tol:
             hi = scale
             new = scale * (1.0 - p.fire_beta * molr) if lo is None else math.sqrt(lo * hi)
@@ -440,13 +522,13 @@ def relax_and_shrink(
     Radii start at ``initial_radius_factor * final_radius_estimate``, grow by eq. 1 until the
     density over ``region_volume`` reaches ``phi0``, then shrink by eq. 4 between
     relaxations until the largest overlap rate is below ``molr_tol``. With ``inside`` (a
-    vectorised point-in-container test) spheres that cross the wall are put back; with
-    ``boundary_normal`` (m, 3) the wall is one-sided (see :class:`OverlapSystem`).
+    vectorised point-in-container test) spheres that cross the wall are put back, and with
+    ``boundary_normal`` (m, 3) as well the wall is one-sided (see :class:`OverlapSystem`).
     """
     p = params
     n = len(x0)
     r0 = np.full(n, p.initial_radius_factor * final_radius_estimate)
-    system = OverlapSystem(x0.copy(), r0, boundary_points, boundary_radius, p.skin, boundary_normal)
+    system = OverlapSystem(x0.copy(), r0, boundary_points, boundary_radius, p.skin, boundary_normal, inside)
     guard = _WallGuard(inside, system.X) if inside is not None else None
     run = _Run(p, region_volume, progress, guard)
     fire = _Fire(n) if p.method == "fire" else None
@@ -477,6 +559,8 @@ def relax_and_shrink(
             molr = _paper_relax(system, run, p.max_relax_per_shrink, p.stall_rate)
             if molr < p.molr_tol or system.r.mean() < _GIVE_UP * r_target:
                 break
+            if _remove_trapped(system, run, None, molr):
+                continue
             system.r *= 1.0 - molr * p.beta
             shrinks += 1
     else:
@@ -497,6 +581,7 @@ def relax_and_shrink(
         molr=float(molr),
         shrink_steps=shrinks,
         wall_returns=guard.returns if guard is not None else 0,
+        removed=np.setdiff1d(np.arange(n), system.ids),
         neighbour_rebuilds=system.rebuilds,
         history=run.history,
     )

@@ -14,7 +14,7 @@ import numpy as np
 from . import boundary as boundary_mod
 from . import export, geometry, metrics
 from .boundary import BoundarySpheres
-from .errors import InputError, ResourceError
+from .errors import GeometryError, InputError, ResourceError
 from .geometry import Container
 from .packing import PackingParameters, estimate_radius, relax_and_shrink
 
@@ -97,16 +97,27 @@ def check_memory(n: int, n_boundary: int, where: str) -> None:
         )
 
 
-def seed_points(container: Container, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, 3) points drawn uniformly inside the container (rejection from its bounding box)."""
+def seed_points(
+    container: Container, n: int, rng: np.random.Generator, walls: BoundarySpheres | None = None
+) -> np.ndarray:
+    """(n, 3) points drawn uniformly inside the container (rejection from its bounding box).
+
+    With ``walls``, only from the part not covered by the boundary spheres (the paper's
+    hatched region): a start inside the boundary layer, e.g. in the pocket of a convex corner,
+    is held there by the boundary spheres around it and never frees itself.
+    """
     lo, hi = container.bbox
     fill = container.volume / float(np.prod(hi - lo))
+    if walls is not None:
+        fill *= 0.5  # a first guess of the uncovered share; the loop tops up what is missing
     out: list[np.ndarray] = []
     have = 0
     while have < n:
         batch = int(1.2 * (n - have) / max(fill, 1e-3)) + 64
         p = rng.uniform(lo, hi, size=(batch, 3))
         p = p[container.contains(p)]
+        if walls is not None:
+            p = p[~metrics.covered(p, walls.points, walls.radius)]
         out.append(p)
         have += len(p)
     return np.concatenate(out)[:n]
@@ -173,7 +184,12 @@ def pack(
     t = lap("surface_mesh", t)
     lattice = metrics.Lattice.inside(container, sample_count(n, len(walls)))
     v_env = metrics.envelope_volume(lattice, walls.points, walls.radius)
-    x0 = seed_points(container, n, rng)
+    if v_env < 1e-4 * container.volume:
+        raise GeometryError(
+            f"{where}: the boundary spheres (radius {r_est:.3g}) fill the whole container, which is "
+            "thinner than two of them; use a larger n"
+        )
+    x0 = seed_points(container, n, rng, walls)
     t = lap("seeding", t)
     result = relax_and_shrink(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal
@@ -181,6 +197,7 @@ def pack(
     t = lap("packing", t)
 
     x, r = result.positions, result.radius
+    n_requested, n = n, len(x)
     pairs, bpairs = metrics.contacts(x, r, walls.points, walls.radius, params.contact_tol)
     z = metrics.coordination_numbers(n, pairs, bpairs)
     solid = metrics.sphere_volume(r)
@@ -190,6 +207,8 @@ def pack(
     report = {
         "geometry": where,
         "n_internal": n,
+        "n_requested": n_requested,
+        "n_removed": int(len(result.removed)),
         "n_boundary": len(walls),
         "radius": float(np.mean(r)),
         "boundary_radius": r_est,

@@ -145,3 +145,17 @@ def test_example_inside_benchmark(capsys):
     rows = example["main"](["--sizes", "2000", "--shapes", "cube.geo"])
     assert len(rows) == 1 and rows[0]["points"] == 2000 and rows[0]["seconds"] > 0
     assert "ratio" in capsys.readouterr().out
+
+
+def test_too_thin_container_is_reported(tmp_path, capsys):
+    foil = tmp_path / "foil.geo"
+    foil.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.05};\n')
+    _fails(["pack", str(foil), "-n", "100", "-o", str(tmp_path / "foil.npz"), "--quiet"], capsys, 1,
+           "fill the whole container")
+    geo = tmp_path / "sheet.geo"
+    geo.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.15};\n')
+    out = tmp_path / "sheet.npz"
+    assert main(["pack", str(geo), "-n", "100", "-o", str(out), "--quiet"]) == 3
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not converged" in err and "use a larger -n" in err
+    assert out.exists()

@@ -94,3 +94,20 @@ def test_bad_parameters(geometries):
         packmesh.pack(geometries / "cube.geo", 100, method="magic")
     with pytest.raises(packmesh.ResourceError, match="GiB of memory"):
         packmesh.pack(geometries / "cube.geo", 10**11)
+
+
+def test_sphere_trapped_in_thin_fin_is_removed(tmp_path):
+    # a fin 0.2 thick: wider than two boundary radii (2 x 0.068), narrower than two boundary radii
+    # plus a sphere diameter, so a sphere that starts in it can never be free of overlaps
+    geo = tmp_path / "fin.geo"
+    geo.write_text(
+        'SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 1};\nBox(2) = {1, 0.35, 0.4, 0.35, 0.3, 0.2};\n'
+        "BooleanUnion(3) = { Volume{1}; Delete; }{ Volume{2}; Delete; };\n"
+    )
+    p = packmesh.pack(geo, 500, seed=0)
+    rep = p.report
+    assert rep["converged"] and rep["max_overlap_rate"] < TOL * 1.0001
+    assert 1 <= rep["n_removed"] <= 10
+    assert rep["n_internal"] == 500 - rep["n_removed"] == len(p.centres)
+    # the rest of the packing stays jammed instead of shrinking into a gas
+    assert rep["mean_coordination"] > 4.8
