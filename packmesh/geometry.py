@@ -219,11 +219,6 @@ class _RayLocator:
         above = zc > p[pi[k], 2]
         return np.bincount(pi[k][above], weights=self.weight[tk[above]], minlength=len(p)).astype(np.int32)
 
-def parity_inside(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Inside test by crossing parity: needs no orientation, only a closed surface."""
-    return _RayLocator(vertices, triangles, signed=False).winding(points) % 2 == 1
-
-
 def check_closed(triangles: np.ndarray, where: str) -> None:
     """Raise GeometryError unless every edge is shared by an even, non-zero number of triangles."""
     if len(triangles) == 0:
@@ -355,8 +350,11 @@ def load(
 
 
 def _oriented_wall(mesh: gmsh_adapter.SurfaceMesh) -> Wall:
+    # crossing parity needs no orientation, only a closed surface
+    unsigned = _RayLocator(mesh.nodes, mesh.triangles, signed=False)
+
     def inside(p: np.ndarray) -> np.ndarray:
-        return parity_inside(mesh.nodes, mesh.triangles, p)
+        return unsigned.winding(p) % 2 == 1
 
     tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, inside, 0.05)
     return Wall(mesh.nodes, tris, mesh.triangle_surface)

@@ -161,7 +161,7 @@ class OverlapSystem:
         self.inside = inside
         self.n = self.X.shape[1]
         self.ids = np.arange(self.n)  # original index of each sphere still in the system
-        self.X_start = self.X[0].copy()
+        self.n_start = self.n
         self.skin_fraction = skin
         self.btree = cKDTree(self.B.T) if self.B.shape[1] else None
         self.rebuilds = 0
@@ -371,7 +371,7 @@ _MAX_TRAPPED_SHARE = 0.02
 def _remove_trapped(system: OverlapSystem, run: _Run, fire: _Fire | None, molr: float) -> bool:
     """Remove spheres trapped between facing walls (see OverlapSystem.trapped); True if any."""
     idx = system.trapped(molr)
-    n0 = len(system.X_start)
+    n0 = system.n_start
     if len(idx) == 0 or n0 - system.n + len(idx) > _MAX_TRAPPED_SHARE * n0:
         return False
     keep = system.drop(idx)
@@ -444,15 +444,15 @@ class _Fire:
         dx = self.dt * self.v
         # keep any single move well inside the Verlet skin
         cap = 0.25 * system.skin
-        big = float(np.max(np.abs(dx))) if len(dx) else 0.0
+        big = float(np.max(np.abs(dx)))
         if big > cap:
             dx *= cap / big
         system.X += dx
 
 
-def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int, settle: bool) -> float:
-    """FIRE on the overlap energy; with ``settle``, stop once the largest force is small
-    against the largest overlap. Returns the last molr."""
+def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) -> float:
+    """FIRE on the overlap energy until the largest force is small against the largest
+    overlap (or molr < molr_tol, or ``max_iter``). Returns the last molr."""
     molr = 0.0
     rmean = float(system.r.mean())
     for _ in range(max_iter):
@@ -460,10 +460,9 @@ def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int, se
         f, _, molr, _ = system.forces()
         if molr < run.p.molr_tol:
             return molr
-        if settle:
-            fmax = math.sqrt(float(np.max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])))
-            if fmax < run.p.fire_force_tol * molr * 2.0 * rmean:
-                return molr
+        fmax = math.sqrt(float(np.max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])))
+        if fmax < run.p.fire_force_tol * molr * 2.0 * rmean:
+            return molr
         fire.step(system, f)
         run.tick(system, molr)
         if run.exhausted:
@@ -486,7 +485,7 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
     steps = 0
     fire.reset()
     while True:
-        molr = _fire_relax(system, run, fire, p.max_relax_per_shrink, settle=True)
+        molr = _fire_relax(system, run, fire, p.max_relax_per_shrink)
         if run.exhausted or system.r.mean() < r_min:
             return molr, steps
         if molr >= p.molr_tol and _remove_trapped(system, run, fire, molr):
