@@ -150,3 +150,58 @@ def max_overlap_rate(
 
 def sphere_volume(radius: np.ndarray) -> float:
     return float(4.0 / 3.0 * math.pi * np.sum(radius**3))
+
+
+def radial_distribution(
+    centres: np.ndarray,
+    reference: np.ndarray,
+    number_density: float,
+    r_max: float,
+    bins: int = 200,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Radial distribution function g(r).
+
+    centres: (n, 3); reference: (n,) bool, the spheres whose neighbours are counted (choose
+    them at least ``r_max`` from every wall, so no edge correction is needed); number_density:
+    spheres per unit volume of the bulk. Returns (bin centres (bins,), g (bins,)).
+    """
+    edges = np.linspace(0.0, r_max, bins + 1)
+    ref = np.flatnonzero(reference)
+    if len(ref) == 0:
+        return 0.5 * (edges[1:] + edges[:-1]), np.zeros(bins)
+    m = cKDTree(centres[ref]).sparse_distance_matrix(cKDTree(centres), r_max, output_type="ndarray")
+    d = m["v"][m["v"] > 0.0]
+    counts, _ = np.histogram(d, bins=edges)
+    shell = 4.0 / 3.0 * math.pi * (edges[1:] ** 3 - edges[:-1] ** 3)
+    return 0.5 * (edges[1:] + edges[:-1]), counts / (len(ref) * number_density * shell)
+
+
+def coordination_histogram(contacts_per_sphere: np.ndarray) -> np.ndarray:
+    """(Z_max + 1,) number of spheres with 0, 1, 2, ... contacts."""
+    return np.bincount(np.asarray(contacts_per_sphere, dtype=np.int64))
+
+
+def wall_density_profile(
+    lattice: Lattice,
+    centres: np.ndarray,
+    radius: np.ndarray,
+    boundary_points: np.ndarray,
+    bin_width: float = 0.1,
+    max_distance: float = 6.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Solid fraction against distance from the wall, in mean sphere diameters.
+
+    The distance of a lattice sample point is to the nearest boundary sphere centre (the
+    wall); the solid fraction of a bin is the share of its sample points inside an internal
+    sphere. Returns (bin centres (B,), solid fraction (B,), NaN for empty bins).
+    """
+    diameter = 2.0 * float(radius.mean())
+    edges = np.arange(0.0, max_distance + 0.5 * bin_width, bin_width)
+    dist = wall_distance(lattice.points, boundary_points, upper=1.01 * max_distance * diameter) / diameter
+    keep = dist < edges[-1]
+    which = np.digitize(dist[keep], edges) - 1
+    solid = covered(lattice.points[keep], centres, radius)
+    total = np.bincount(which, minlength=len(edges) - 1)[: len(edges) - 1]
+    full = np.bincount(which, weights=solid, minlength=len(edges) - 1)[: len(edges) - 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return 0.5 * (edges[1:] + edges[:-1]), np.where(total > 0, full / np.maximum(total, 1), np.nan)

@@ -1,0 +1,67 @@
+"""Structure metrics on configurations whose answer is known: lattices."""
+
+import numpy as np
+import pytest
+
+from packmesh import metrics
+
+
+def _fcc(cells: int, a: float = 1.0) -> np.ndarray:
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    g = np.arange(cells) * a
+    cell = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 1, 3)
+    return (cell + base).reshape(-1, 3)
+
+
+def test_rdf_of_fcc_lattice():
+    a, cells = 1.0, 10
+    x = _fcc(cells, a)
+    rho = 4 / a**3
+    r_max = 1.2 * a
+    ref = np.all((x > r_max) & (x < cells * a - r_max - a), axis=1)
+    r, g = metrics.radial_distribution(x, ref, rho, r_max, bins=240)
+    dr = r[1] - r[0]
+    shell = rho * g * 4 * np.pi * r**2 * dr
+    nn = a / np.sqrt(2)
+    # 12 nearest neighbours at a / sqrt(2), then 6 at a, and nothing in between
+    assert shell[np.abs(r - nn) < 0.05].sum() == pytest.approx(12, abs=0.05)
+    assert shell[np.abs(r - a) < 0.05].sum() == pytest.approx(6, abs=0.05)
+    assert shell[(r > nn + 0.05) & (r < a - 0.05)].sum() == 0
+    assert r[np.argmax(g)] == pytest.approx(nn, abs=dr)
+
+
+def test_coordination_histogram():
+    h = metrics.coordination_histogram(np.array([0, 4, 6, 6, 12]))
+    assert h.tolist() == [1, 0, 0, 0, 1, 0, 2, 0, 0, 0, 0, 0, 1]
+
+
+def test_wall_profile_of_simple_cubic_lattice():
+    # spheres of diameter 1 on a simple cubic lattice filling [0, 6]^3; walls are the box faces
+    L = 6
+    g = np.arange(L) + 0.5
+    centres = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    radius = np.full(len(centres), 0.5)
+    s = np.linspace(0, L, 121)
+    u, v = [m.ravel() for m in np.meshgrid(s, s)]
+    faces = []
+    for k in range(3):
+        for c in (0.0, L):
+            f = np.zeros((len(u), 3))
+            f[:, k] = c
+            f[:, (k + 1) % 3], f[:, (k + 2) % 3] = u, v
+            faces.append(f)
+    walls = np.concatenate(faces)
+    # random sample points: a grid aligned with the lattice would bias the quadrature
+    pts = np.random.default_rng(0).uniform(0, L, size=(150_000, 3))
+    lattice = metrics.Lattice(pts, L**3 / len(pts))
+    d, phi = metrics.wall_density_profile(lattice, centres, radius, walls, bin_width=1.0, max_distance=3.0)
+    # every layer one diameter thick holds one sphere per unit cell: pi / 6
+    assert d.tolist() == [0.5, 1.5, 2.5]
+    assert np.allclose(phi, np.pi / 6, atol=0.03)
+    d, phi = metrics.wall_density_profile(lattice, centres, radius, walls, bin_width=0.25, max_distance=1.0)
+    # layering: the first layer's centres sit half a diameter off the wall, so the profile is
+    # symmetric about 0.5; per unit cell the area fraction at height z is pi (1/4 - (z - 1/2)^2),
+    # whose means over the quarter-diameter bins are 0.327 and 0.720 (edges of the box aside)
+    assert phi[0] == pytest.approx(0.327, abs=0.05)
+    assert phi[1] == pytest.approx(0.720, abs=0.05)
+    assert phi[2] == pytest.approx(phi[1], abs=0.06) and phi[3] == pytest.approx(phi[0], abs=0.06)
