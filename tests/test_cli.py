@@ -159,3 +159,21 @@ def test_too_thin_container_is_reported(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "not converged" in err and "use a larger -n" in err
     assert out.exists()
+
+
+def test_example_reproduce_table1_small(tmp_path):
+    import runpy
+    from pathlib import Path
+
+    example = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "reproduce_table1.py"))
+    rows = example["main"](["--out", str(tmp_path), "--scale", "0.02", "--only", "cube,button"])
+    keys = {"name", "n", "packing_density", "packing_density_container", "packing_density_bulk",
+            "mean_coordination", "rattler_fraction", "paper_packing_density", "paper_mean_coordination",
+            "iterations", "seconds"}
+    assert [r["name"] for r in rows] == ["cube", "button"]
+    assert all(keys <= set(r) and r["converged"] for r in rows)
+    saved = json.loads((tmp_path / "table1.json").read_text())
+    assert saved == rows
+    for name in ("cube", "button"):
+        assert read_npz(tmp_path / f"{name}.npz")["points"].shape[1] == 3
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
