@@ -177,3 +177,16 @@ def test_example_reproduce_table1_small(tmp_path):
     for name in ("cube", "button"):
         assert read_npz(tmp_path / f"{name}.npz")["points"].shape[1] == 3
         assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_example_structure(tmp_path):
+    import runpy
+    from pathlib import Path
+
+    example = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "structure.py"))
+    data = example["main"](["--n", "1500", "--out", str(tmp_path)])
+    # random close packing: the first peak of g(r) sits at contact
+    assert data["reference_spheres"] > 20
+    assert data["first_peak_r_over_d"] == pytest.approx(1.0, abs=0.03)
+    assert sum(data["coordination_histogram"]) == 1500
+    assert {"rdf.png", "coordination.png", "wall_profile.png", "structure.json"} <= {p.name for p in tmp_path.iterdir()}
