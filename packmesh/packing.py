@@ -214,12 +214,18 @@ class OverlapSystem:
         w = ov / np.maximum(dist, 1e-300)
         return i[a], j[a], np.stack([c[a] * w for c in dx]), ov, ov / rs
 
-    def _boundary_terms(self):
-        """Overlapping internal-boundary pairs: (i, force on i (3, Q), overlap, overlap rate)."""
+    def _boundary_geometry(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """Internal-boundary pairs of the Verlet list: offsets i - j (3 x (Q,)), squared
+        distances (Q,) and radius sums (Q,)."""
         X, B, i, j = self.X, self.B, self.bi, self.bj
         dx = [np.take(X[k], i) - np.take(B[k], j) for k in range(3)]
         d2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
-        rs = np.take(self.r, i) + np.take(self.rb, j)
+        return dx, d2, np.take(self.r, i) + np.take(self.rb, j)
+
+    def _boundary_terms(self):
+        """Overlapping internal-boundary pairs: (i, force on i (3, Q), overlap, overlap rate)."""
+        i, j = self.bi, self.bj
+        dx, d2, rs = self._boundary_geometry()
         active = d2 < rs * rs
         if self.NB is not None:
             nrm = [np.take(self.NB[k], j) for k in range(3)]
@@ -254,9 +260,8 @@ class OverlapSystem:
         """
         if self.NB is None or len(self.bi) == 0:
             return np.zeros(0, dtype=np.intp)
-        X, B, i, j = self.X, self.B, self.bi, self.bj
-        d2 = sum((np.take(X[k], i) - np.take(B[k], j)) ** 2 for k in range(3))
-        rs = np.take(self.r, i) + np.take(self.rb, j)
+        i, j = self.bi, self.bj
+        _, d2, rs = self._boundary_geometry()
         a = np.flatnonzero(d2 < rs * rs)
         if len(a) == 0:
             return np.zeros(0, dtype=np.intp)
@@ -338,7 +343,7 @@ class _Run:
         guard: _WallGuard | None = None,
     ):
         self.guard = guard
-        self.velocities: np.ndarray | None = None
+        self.fire: _Fire | None = None
         self.p = params
         self.region_volume = region_volume
         self.progress = progress
@@ -359,6 +364,11 @@ class _Run:
                 self.progress(self.phase, self.iterations, molr, dens)
 
     @property
+    def velocities(self) -> np.ndarray | None:
+        """(3, n) FIRE velocities, or None for the paper's relaxation."""
+        return self.fire.v if self.fire is not None else None
+
+    @property
     def exhausted(self) -> bool:
         return self.iterations >= self.p.max_iterations
 
@@ -368,16 +378,15 @@ class _Run:
 _MAX_TRAPPED_SHARE = 0.02
 
 
-def _remove_trapped(system: OverlapSystem, run: _Run, fire: _Fire | None, molr: float) -> bool:
+def _remove_trapped(system: OverlapSystem, run: _Run, molr: float) -> bool:
     """Remove spheres trapped between facing walls (see OverlapSystem.trapped); True if any."""
     idx = system.trapped(molr)
     n0 = system.n_start
     if len(idx) == 0 or n0 - system.n + len(idx) > _MAX_TRAPPED_SHARE * n0:
         return False
     keep = system.drop(idx)
-    if fire is not None:
-        fire.v = np.ascontiguousarray(fire.v[:, keep])
-        run.velocities = fire.v
+    if run.fire is not None:
+        run.fire.v = np.ascontiguousarray(run.fire.v[:, keep])
     if run.guard is not None:
         run.guard.safe = np.ascontiguousarray(run.guard.safe[:, keep])
     return True
@@ -488,7 +497,7 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
         molr = _fire_relax(system, run, fire, p.max_relax_per_shrink)
         if run.exhausted or system.r.mean() < r_min:
             return molr, steps
-        if molr >= p.molr_tol and _remove_trapped(system, run, fire, molr):
+        if molr >= p.molr_tol and _remove_trapped(system, run, molr):
             fire.reset()
             continue
         if molr >= p.molr_tol:
@@ -531,7 +540,7 @@ def relax_and_shrink(
     guard = _WallGuard(inside, system.X) if inside is not None else None
     run = _Run(p, region_volume, progress, guard)
     fire = _Fire(n) if p.method == "fire" else None
-    run.velocities = fire.v if fire is not None else None
+    run.fire = fire
 
     # Pre-expansion: the cap is the common scale at which the density reaches phi0 exactly.
     scale_target = (3.0 * p.phi0 * region_volume / (4.0 * math.pi * float(np.sum(r0**3)))) ** (1.0 / 3.0)
@@ -558,7 +567,7 @@ def relax_and_shrink(
             molr = _paper_relax(system, run, p.max_relax_per_shrink, p.stall_rate)
             if molr < p.molr_tol or system.r.mean() < _GIVE_UP * r_target:
                 break
-            if _remove_trapped(system, run, None, molr):
+            if _remove_trapped(system, run, molr):
                 continue
             system.r *= 1.0 - molr * p.beta
             shrinks += 1
