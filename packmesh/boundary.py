@@ -7,7 +7,7 @@ achieved median to within about 1 % of the target spacing.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -32,7 +32,8 @@ class BoundarySpheres:
     surface_tag: (m,) int32 surface entity of each node (the smallest adjacent tag on edges
     and corners); physical_tag: (m,) int32 physical group of that surface, -1 where none;
     triangles: (t, 3) outward-oriented surface triangles on the nodes (empty for sampled STL
-    and ``.msh`` walls); mesh_size: the gmsh size used (the sampling distance for those).
+    and ``.msh`` walls); mesh_size: the gmsh size used (the sampling distance for those);
+    triangle_surface: (t,) int32 surface entity of each triangle.
     """
 
     points: np.ndarray
@@ -42,6 +43,7 @@ class BoundarySpheres:
     physical_tag: np.ndarray
     triangles: np.ndarray
     mesh_size: float
+    triangle_surface: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
 
     def __len__(self) -> int:
         return len(self.points)
@@ -133,6 +135,7 @@ def make_boundary(
         physical_tag=physical,
         triangles=tris,
         mesh_size=float(size),
+        triangle_surface=mesh.triangle_surface.astype(np.int32),
     )
 
 

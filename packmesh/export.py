@@ -21,6 +21,13 @@ import numpy as np
 from .errors import OutputError
 
 FIELDS = ("points", "radius", "kind", "normal", "surface_tag", "physical_tag")
+# Optional .npz members that carry the container, so that ``packmesh tetra`` and ``packmesh
+# quality`` need nothing but the packing file: the reference wall (for inside tests), the
+# boundary nodes' surface triangles (indices into ``points``), the volume and the physical names.
+CONTAINER_FIELDS = (
+    "wall_vertices", "wall_triangles", "wall_surface", "boundary_triangles", "boundary_triangle_surface",
+    "container_volume", "surface_physical", "physical_groups", "physical_names",
+)
 # npz members get this fixed timestamp so that the same packing gives the same bytes.
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -106,7 +113,7 @@ def write_json(path: str | Path, data: dict) -> None:
 @register(".npz")
 def _write_npz(path: Path, cloud: dict[str, np.ndarray]) -> None:
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
-        for name in FIELDS:
+        for name in FIELDS + tuple(k for k in CONTAINER_FIELDS if k in cloud):
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.ascontiguousarray(cloud[name]), allow_pickle=False)
             zf.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH), buf.getvalue())
@@ -155,6 +162,7 @@ def _write_xdmf(path: Path, cloud: dict[str, np.ndarray]) -> None:
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a packmesh ``.npz`` node cloud back into a dict of arrays."""
+    """Read a packmesh ``.npz`` node cloud back into a dict of arrays (the ``FIELDS``, and the
+    ``CONTAINER_FIELDS`` when the file has them)."""
     with np.load(path, allow_pickle=False) as data:
-        return {name: data[name] for name in FIELDS}
+        return {name: data[name] for name in FIELDS + CONTAINER_FIELDS if name in data.files}

@@ -349,6 +349,32 @@ def load(
     )
 
 
+def from_arrays(source: str | Path, arrays: dict[str, np.ndarray]) -> Container:
+    """Rebuild a :class:`Container` from the ``CONTAINER_FIELDS`` of a packing ``.npz``.
+
+    Enough for inside tests, the volume and physical tags; the CAD model itself is not kept.
+    """
+    missing = [k for k in ("wall_vertices", "wall_triangles", "wall_surface", "container_volume") if k not in arrays]
+    if missing:
+        raise InputError(f"{source}: no container data in this file (written by an older packmesh?): "
+                         f"missing {', '.join(missing)}")
+    wall = Wall(arrays["wall_vertices"], arrays["wall_triangles"], arrays["wall_surface"])
+    sp = arrays.get("surface_physical", np.zeros((0, 2), np.int32))
+    groups = arrays.get("physical_groups", np.zeros((0, 2), np.int32))
+    names = arrays.get("physical_names", np.zeros(0, np.str_))
+    return Container(
+        source=Path(source),
+        wall=wall,
+        volume=float(np.asarray(arrays["container_volume"]).reshape(-1)[0]),
+        volume_method="packing file",
+        volumes=(),
+        wall_surfaces=tuple(sorted(set(wall.surface.tolist()))),
+        surface_physical={int(a): int(b) for a, b in sp},
+        physical_groups=[(int(d), int(t), str(nm), ()) for (d, t), nm in zip(groups, names)],
+        discrete=True,
+    )
+
+
 def _oriented_wall(mesh: gmsh_adapter.SurfaceMesh) -> Wall:
     # crossing parity needs no orientation, only a closed surface
     unsigned = _RayLocator(mesh.nodes, mesh.triangles, signed=False)

@@ -57,9 +57,35 @@ class Packing:
             "physical_tag": np.concatenate([np.full(n, -1, np.int32), self.boundary.physical_tag]).astype(np.int32),
         }
 
+    def container_arrays(self) -> dict[str, np.ndarray]:
+        """The container as arrays (``export.CONTAINER_FIELDS``), for a self-contained ``.npz``.
+
+        boundary_triangles: (t, 3) the boundary nodes' surface triangles as indices into the
+        cloud's ``points`` (empty for sampled STL / ``.msh`` walls); surface_physical: (k, 2)
+        surface tag -> physical tag; physical_groups: (g, 2) dim, tag; physical_names: (g,) str.
+        """
+        c, n = self.container, len(self.centres)
+        groups = c.physical_groups
+        sp = sorted(c.surface_physical.items())
+        return {
+            "wall_vertices": c.wall.vertices.astype(np.float64),
+            "wall_triangles": c.wall.triangles.astype(np.int64),
+            "wall_surface": c.wall.surface.astype(np.int32),
+            "boundary_triangles": (self.boundary.triangles.astype(np.int64) + n).reshape(-1, 3),
+            "boundary_triangle_surface": self.boundary.triangle_surface.astype(np.int32),
+            "container_volume": np.array([c.volume], dtype=np.float64),
+            "surface_physical": np.array(sp, dtype=np.int32).reshape(-1, 2),
+            "physical_groups": np.array([(g[0], g[1]) for g in groups], dtype=np.int32).reshape(-1, 2),
+            "physical_names": np.array([g[2] for g in groups], dtype=np.str_),
+        }
+
     def write(self, path: str | Path) -> None:
-        """Write the node cloud; the format follows the suffix (.vtu .vtk .xdmf .npz .csv)."""
-        export.write(path, self.cloud())
+        """Write the node cloud; the format follows the suffix (.vtu .vtk .xdmf .npz .csv).
+        A ``.npz`` also carries the container (see :meth:`container_arrays`)."""
+        cloud = self.cloud()
+        if str(path).lower().endswith(".npz"):
+            cloud.update(self.container_arrays())
+        export.write(path, cloud)
 
 
 def available_memory() -> int:

@@ -43,6 +43,21 @@ def test_report_matches_arrays(packed):
     assert rep["seed"] == 5 and rep["converged"]
 
 
+def test_npz_carries_the_container(packed):
+    from packmesh.geometry import from_arrays
+
+    cloud = read_npz(packed / "a.npz")
+    rep = json.loads((packed / "a.json").read_text())
+    box = from_arrays(packed / "a.npz", cloud)
+    assert box.volume == pytest.approx(rep["container_volume"]) == pytest.approx(1.0)
+    assert box.contains(cloud["points"][cloud["kind"] == 0]).all()
+    tri = cloud["boundary_triangles"]
+    assert len(tri) == len(cloud["boundary_triangle_surface"]) > 0
+    # every boundary node is a corner of some triangle, and triangles use boundary nodes only
+    assert set(np.unique(tri)) == set(np.flatnonzero(cloud["kind"] == 1))
+    assert set(cloud["surface_physical"][:, 0]) >= set(cloud["boundary_triangle_surface"])
+
+
 def test_same_seed_identical_npz(packed, geometries, tmp_path):
     main(["pack", str(geometries / "cube.geo"), "-n", "150", "--seed", "5", "-o", str(tmp_path / "b.npz"), "--quiet"])
     assert (packed / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
