@@ -90,6 +90,17 @@ class Container:
         """(M,) bool: whether each of the (M, 3) points lies inside the container."""
         return self._locator.winding(np.asarray(points, dtype=float).reshape(-1, 3)) > 0
 
+    def lattice_points(self, count: int) -> np.ndarray:
+        """(K, 3) the points inside of a regular lattice with ``count`` points per bounding-box
+        volume, in a generic orientation so that it never lines up with the walls of a
+        human-made model."""
+        h = (float(np.prod(self.bbox[1] - self.bbox[0])) / max(count, 1)) ** (1.0 / 3.0)
+        return self._locator.lattice_inside(h, _LATTICE_SHIFT)
+
+
+# Golden-ratio offsets of the sample lattice within its cell.
+_LATTICE_SHIFT = np.array([0.618034, 0.381966, 0.236068])
+
 
 def _generic_rotation() -> np.ndarray:
     """A fixed rotation with irrational angles: rays along its z axis almost never pass exactly
@@ -198,26 +209,62 @@ class _RayLocator:
         return out
 
     def _winding_chunk(self, p: np.ndarray, start: np.ndarray, count: np.ndarray) -> np.ndarray:
+        pi, zc, w = self._crossings(p[:, :2], start, count)
+        above = zc > p[pi, 2]
+        return np.bincount(pi[above], weights=w[above], minlength=len(p)).astype(np.int32)
+
+    def _crossings(self, xy: np.ndarray, start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Where the vertical lines through the (P, 2) rotated points ``xy`` cross the wall:
+        (line index, crossing height, weight), given each line's candidate range in the grid."""
         total = int(count.sum())
-        if total == 0:
-            return np.zeros(len(p), dtype=np.int32)
-        pi = np.repeat(np.arange(len(p)), count)
+        pi = np.repeat(np.arange(len(xy)), count)
         offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
         ti = self.cell_tris[np.repeat(start, count) + offset]
-        px, py = p[pi, 0], p[pi, 1]
+        px, py = xy[pi, 0], xy[pi, 1]
         sign = self.sign[ti]
         hit = np.ones(total, dtype=bool)
         for k in range(3):
             val = self.ea[ti, k] * px + self.eb[ti, k] * py + self.ec[ti, k]
             val = np.where(val == 0.0, self.etie[ti, k], val) * self.esign[ti, k]
             hit &= val * sign > 0
-        if not hit.any():
-            return np.zeros(len(p), dtype=np.int32)
         k = np.flatnonzero(hit)
         tk = ti[k]
         zc = self.pa[tk] * px[k] + self.pb[tk] * py[k] + self.pc[tk]
-        above = zc > p[pi[k], 2]
-        return np.bincount(pi[k][above], weights=self.weight[tk[above]], minlength=len(p)).astype(np.int32)
+        return pi[k], zc, self.weight[tk]
+
+    def lattice_inside(self, h: float, shift: np.ndarray) -> np.ndarray:
+        """(K, 3) points of a regular lattice of spacing ``h`` (offset by ``shift`` cells) in
+        the rotated frame that lie inside, in original coordinates.
+
+        One ray per lattice column instead of one per point: the column's wall crossings are
+        found once, and each point's winding number is the weight of the crossings above it.
+        """
+        lo, hi = self.v.min(0), self.v.max(0)
+        axes = [lo[k] + h * (np.arange(int((hi[k] - lo[k]) / h) + 1) + shift[k]) for k in range(3)]
+        axes = [a[a < hi[k]] for k, a in enumerate(axes)]
+        gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
+        xy = np.column_stack([gx.ravel(), gy.ravel()])
+        if len(self.t) == 0 or len(xy) == 0 or len(axes[2]) == 0:
+            return np.zeros((0, 3))
+        cid = self._cell_index(xy)
+        cid = cid[:, 0] * self.ncell + cid[:, 1]
+        start = self.cell_start[cid]
+        col, zc, w = self._crossings(xy, start, self.cell_start[cid + 1] - start)
+        # sort the crossings by (column, height) under one float key; a point's key falls
+        # between its column's crossings below and above it
+        z0, zspan = lo[2] - h, (hi[2] - lo[2]) + 2.0 * h
+        key = col + 0.5 * (zc - z0) / zspan
+        order = np.argsort(key, kind="stable")
+        key, cum = key[order], np.concatenate([[0.0], np.cumsum(w[order])])
+        nz = len(axes[2])
+        pcol = np.repeat(np.arange(len(xy)), nz)
+        pz = np.tile(axes[2], len(xy))
+        below = np.searchsorted(key, pcol + 0.5 * (pz - z0) / zspan, side="right")
+        column_end = np.searchsorted(key, np.arange(len(xy)) + 1.0, side="left")
+        winding = cum[column_end[pcol]] - cum[below]
+        keep = winding > 0.5
+        pts = np.column_stack([xy[pcol[keep]], pz[keep]])
+        return pts @ _ROTATION
 
 def check_closed(triangles: np.ndarray, where: str) -> None:
     """Raise GeometryError unless every edge is shared by an even, non-zero number of triangles."""

@@ -310,3 +310,15 @@ def _collect_triangles(surfaces: list[int]) -> SurfaceMesh:
     triangles = np.concatenate(tris)
     used, inverse = np.unique(triangles, return_inverse=True)
     return SurfaceMesh(coords[used].copy(), inverse.reshape(-1, 3), np.concatenate(owner))
+
+
+def mesh_unit_box(size: float) -> int:
+    """gmsh's default 3D mesh (Delaunay, default optimiser) of the unit cube at one ``size``;
+    returns its node count. The benchmark's reference: what a user's everyday mesher does."""
+    with session():
+        gmsh.model.occ.addBox(0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", size)
+        gmsh.model.mesh.generate(3)
+        return len(gmsh.model.mesh.getNodes()[0])

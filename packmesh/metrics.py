@@ -15,9 +15,6 @@ from scipy.spatial import cKDTree
 
 from .geometry import Container
 
-# Golden-ratio offsets keep the sample lattice from lining up with axis-aligned walls.
-_LATTICE_SHIFT = np.array([0.618034, 0.381966, 0.236068])
-
 
 @dataclass(frozen=True)
 class Lattice:
@@ -32,13 +29,8 @@ class Lattice:
 
     @classmethod
     def inside(cls, container: Container, count: int) -> Lattice:
-        lo, hi = container.bbox
-        span = hi - lo
-        h = (float(np.prod(span)) / count) ** (1.0 / 3.0)
-        axes = [lo[k] + h * (np.arange(int(span[k] / h) + 1) + _LATTICE_SHIFT[k]) for k in range(3)]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        grid = grid[np.all(grid < hi, axis=1)]
-        pts = grid[container.contains(grid)]
+        """About ``count`` lattice points in the bounding box, those inside kept."""
+        pts = container.lattice_points(count)
         return cls(pts, container.volume / max(len(pts), 1))
 
 

@@ -23,12 +23,14 @@ grown) by more than half the skin; forces are accumulated with ``np.bincount``.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
 from .errors import InputError
 
 METHODS = ("fire", "paper")
@@ -80,10 +82,11 @@ class PackingParameters:
         if self.method not in METHODS:
             raise InputError(f"unknown method '{self.method}' (use one of {', '.join(METHODS)})")
         for name in ("phi_estimate", "initial_radius_factor", "growth", "phi0", "beta", "molr_tol",
-                     "contact_tol", "stall_rate", "fire_beta", "fire_force_tol", "fire_bracket", "skin"):
+                     "contact_tol", "stall_rate", "fire_beta", "fire_force_tol",
+                     "fire_bracket", "skin"):
             if not getattr(self, name) > 0:
                 raise InputError(f"parameter {name} must be positive, got {getattr(self, name)}")
-        if self.relax_per_expansion < 1 or self.max_relax_per_shrink < 1 or self.max_iterations < 1:
+        if min(self.relax_per_expansion, self.max_relax_per_shrink, self.max_iterations) < 1:
             raise InputError("iteration counts must be at least 1")
 
     def as_dict(self) -> dict:
@@ -95,7 +98,7 @@ class EngineResult:
     """Output of :func:`relax_and_shrink`.
 
     positions: (n, 3) internal centres; radius: (n,) internal radii; iterations: relaxation
-    iterations in all; phase_iterations: per phase; converged: molr < molr_tol reached;
+    iterations in all; phase_iterations, phase_seconds: per phase; converged: molr < molr_tol reached;
     molr: final largest overlap rate; shrink_steps: number of eq. 4 steps; wall_returns:
     times a sphere that crossed the wall was put back; neighbour_rebuilds: Verlet list builds;
     removed: start indices of spheres removed as trapped between facing walls.
@@ -112,6 +115,7 @@ class EngineResult:
     neighbour_rebuilds: int = 0
     removed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
     history: list[tuple[int, float, float]] = field(default_factory=list)
+    phase_seconds: dict[str, float] = field(default_factory=dict)
 
 
 def estimate_radius(volume: float, n: int, phi: float = 0.64) -> float:
@@ -124,6 +128,9 @@ def estimate_radius(volume: float, n: int, phi: float = 0.64) -> float:
 def growth_factor(k: int, growth: float = 0.2) -> float:
     """Eq. 1: radius multiplier at pre-expansion step k (k = 0, 1, ...)."""
     return 1.0 + growth / math.log10(k + 2)
+
+
+_NO_NORMALS = np.zeros((3, 0))
 
 
 class OverlapSystem:
@@ -177,16 +184,18 @@ class OverlapSystem:
         rmax = float(self.r.max())
         tree = cKDTree(self.X.T)
         pairs = tree.query_pairs(2.0 * rmax + self.skin, output_type="ndarray")
-        self.i = np.ascontiguousarray(pairs[:, 0], dtype=np.intp)
-        self.j = np.ascontiguousarray(pairs[:, 1], dtype=np.intp)
+        # int32 halves the lists' memory and bandwidth; n and m stay far below 2**31
+        self.i = np.ascontiguousarray(pairs[:, 0], dtype=np.int32)
+        self.j = np.ascontiguousarray(pairs[:, 1], dtype=np.int32)
+        del pairs
         if self.btree is not None:
             m = tree.sparse_distance_matrix(
                 self.btree, rmax + float(self.rb.max()) + self.skin, output_type="ndarray"
             )
-            self.bi = m["i"].astype(np.intp)
-            self.bj = m["j"].astype(np.intp)
+            self.bi = m["i"].astype(np.int32)
+            self.bj = m["j"].astype(np.int32)
         else:
-            self.bi = self.bj = np.zeros(0, dtype=np.intp)
+            self.bi = self.bj = np.zeros(0, dtype=np.int32)
         self.X_ref = self.X.copy()
         self.r_ref = self.r.copy()
         self.rebuilds += 1
@@ -201,19 +210,6 @@ class OverlapSystem:
         if 2.0 * (moved + max(grown, 0.0)) > self.skin:
             self._build()
 
-    def _internal_terms(self):
-        """Overlapping internal pairs: (i, j, force on i (3, P), overlap, overlap rate)."""
-        X, i, j = self.X, self.i, self.j
-        dx = [np.take(X[k], i) - np.take(X[k], j) for k in range(3)]
-        d2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
-        rs = np.take(self.r, i) + np.take(self.r, j)
-        a = np.flatnonzero(d2 < rs * rs)
-        dist = np.sqrt(d2[a])
-        rs = rs[a]
-        ov = rs - dist
-        w = ov / np.maximum(dist, 1e-300)
-        return i[a], j[a], np.stack([c[a] * w for c in dx]), ov, ov / rs
-
     def _boundary_geometry(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
         """Internal-boundary pairs of the Verlet list: offsets i - j (3 x (Q,)), squared
         distances (Q,) and radius sums (Q,)."""
@@ -222,32 +218,14 @@ class OverlapSystem:
         d2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
         return dx, d2, np.take(self.r, i) + np.take(self.rb, j)
 
-    def _boundary_terms(self):
-        """Overlapping internal-boundary pairs: (i, force on i (3, Q), overlap, overlap rate)."""
-        i, j = self.bi, self.bj
-        dx, d2, rs = self._boundary_geometry()
-        active = d2 < rs * rs
-        if self.NB is not None:
-            nrm = [np.take(self.NB[k], j) for k in range(3)]
-            out = dx[0] * nrm[0] + dx[1] * nrm[1] + dx[2] * nrm[2]
-            behind = out > 0.0
-            if behind.any():
-                cand = np.unique(i[behind])
-                escaped = cand[~self.inside(self.X[:, cand].T)]
-                behind &= np.isin(i, escaped)
-            active |= behind
-        a = np.flatnonzero(active)
-        dist = np.sqrt(d2[a])
-        rs_a = rs[a]
-        ov = rs_a - dist
-        w = ov / np.maximum(dist, 1e-300)
-        f = np.stack([c[a] * w for c in dx])
-        if self.NB is not None:
-            back = np.flatnonzero(behind[a])
-            if len(back):
-                ov[back] = rs_a[back] + out[a][back]
-                f[:, back] = -np.stack([c[a][back] for c in nrm]) * ov[back]
-        return i[a], f, ov, ov / rs_a
+    def _escaped(self) -> np.ndarray:
+        """(n,) bool: spheres whose centre is outside the container. Only centres behind the
+        tangent plane of a boundary sphere of their list can be, so only those are tested."""
+        flag = np.zeros(self.n, dtype=np.bool_)
+        if self.NB is not None and kernels.behind_wall(self.X, self.B, self.NB, self.bi, self.bj, flag):
+            cand = np.flatnonzero(flag)
+            flag[cand[self.inside(self.X[:, cand].T)]] = False
+        return flag
 
     def trapped(self, molr: float) -> np.ndarray:
         """Spheres squeezed between facing walls that hold the largest overlap open.
@@ -288,16 +266,17 @@ class OverlapSystem:
 
     def forces(self) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Overlap forces F (3, n) = -grad E, contact counts (n,), molr and energy E."""
-        i, j, f, ov, rate = self._internal_terms()
-        bi, fb, ovb, rateb = self._boundary_terms()
         n = self.n
-        force = np.empty((3, n))
-        for k in range(3):
-            force[k] = np.bincount(i, f[k], n) - np.bincount(j, f[k], n) + np.bincount(bi, fb[k], n)
-        count = np.bincount(i, minlength=n) + np.bincount(j, minlength=n) + np.bincount(bi, minlength=n)
-        molr = max(float(rate.max(initial=0.0)), float(rateb.max(initial=0.0)))
-        energy = 0.5 * (float(ov @ ov) + float(ovb @ ovb))
-        return force, count, molr, energy
+        force = np.zeros((3, n))
+        count = np.zeros(n, dtype=np.int64)
+        molr, e2 = kernels.internal_forces(self.X, self.r, self.i, self.j, force, count)
+        if len(self.bi):
+            nb = self.NB if self.NB is not None else _NO_NORMALS
+            molr_b, e2_b = kernels.boundary_forces(
+                self.X, self.r, self.B, self.rb, nb, self.bi, self.bj, self._escaped(), force, count
+            )
+            molr, e2 = max(molr, molr_b), e2 + e2_b
+        return force, count, float(molr), 0.5 * float(e2)
 
     def density(self, region_volume: float) -> float:
         return float((4.0 / 3.0) * math.pi * np.sum(self.r**3) / region_volume)
@@ -546,6 +525,7 @@ def relax_and_shrink(
     scale_target = (3.0 * p.phi0 * region_volume / (4.0 * math.pi * float(np.sum(r0**3)))) ** (1.0 / 3.0)
     r_target = scale_target * float(r0.mean())
     scale = 1.0
+    t_phase = time.perf_counter()
     run.phase = "pre-expansion"
     k = 0
     while scale < scale_target and not run.exhausted:
@@ -559,6 +539,7 @@ def relax_and_shrink(
         _paper_relax(system, run, p.relax_per_expansion, None)
 
     # Shrinking: relax, measure molr, shrink by eq. 4, until molr < molr_tol.
+    t_expanded = time.perf_counter()
     run.phase = "shrinking"
     shrinks = 0
     molr = math.inf
@@ -585,6 +566,7 @@ def relax_and_shrink(
         radius=system.r,
         iterations=run.iterations,
         phase_iterations=run.phase_iterations,
+        phase_seconds={"pre-expansion": t_expanded - t_phase, "shrinking": time.perf_counter() - t_expanded},
         converged=converged,
         molr=float(molr),
         shrink_steps=shrinks,

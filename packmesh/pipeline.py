@@ -221,6 +221,8 @@ def pack(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal
     )
     t = lap("packing", t)
+    del seconds["packing"]
+    seconds.update({k: round(v, 4) for k, v in result.phase_seconds.items()})
 
     x, r = result.positions, result.radius
     n_requested, n = n, len(x)

@@ -7,7 +7,7 @@ from conftest import inside_bracket, inside_cube
 
 import packmesh
 from packmesh.metrics import max_overlap_rate
-from packmesh.packing import growth_factor
+from packmesh.packing import OverlapSystem, growth_factor
 
 TOL = 2.0e-4
 
@@ -111,3 +111,60 @@ def test_sphere_trapped_in_thin_fin_is_removed(tmp_path):
     assert rep["n_internal"] == 500 - rep["n_removed"] == len(p.centres)
     # the rest of the packing stays jammed instead of shrinking into a gas
     assert rep["mean_coordination"] > 4.8
+
+
+def _brute_force(x, r, b, rb, nb, outside, reach):
+    """Forces, contact counts, molr and energy of the overlap system, pair by pair; an escaped
+    centre is pushed back by the boundary spheres within ``reach`` that it is behind."""
+    n = len(x)
+    force, count, rates, energy = np.zeros((n, 3)), np.zeros(n, int), [0.0], 0.0
+    for a in range(n):
+        for c in range(a + 1, n):
+            d = x[a] - x[c]
+            dist, rs = np.linalg.norm(d), r[a] + r[c]
+            if dist < rs:
+                force[a] += (rs - dist) * d / dist
+                force[c] -= (rs - dist) * d / dist
+                count[[a, c]] += 1
+                rates.append((rs - dist) / rs)
+                energy += 0.5 * (rs - dist) ** 2
+        for c in range(len(b)):
+            d, rs = x[a] - b[c], r[a] + rb[c]
+            if np.linalg.norm(d) > reach:
+                continue
+            out = d @ nb[c]
+            if outside[a] and out > 0:  # one-sided: pushed back along the inward normal
+                ov = rs + out
+                force[a] -= nb[c] * ov
+            elif np.linalg.norm(d) < rs:
+                ov = rs - np.linalg.norm(d)
+                force[a] += ov * d / np.linalg.norm(d)
+            else:
+                continue
+            count[a] += 1
+            rates.append(ov / rs)
+            energy += 0.5 * ov**2
+    return force, count, max(rates), energy
+
+
+def test_force_kernel_matches_pairwise_sums():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.05, 0.95, (300, 3))
+    x[:3, 2] = [1.01, 1.02, 0.99]  # two centres above the lid z = 1, one just below
+    r = rng.uniform(0.04, 0.06, len(x))
+    g = np.linspace(0.0, 1.0, 12)
+    b = np.stack(np.meshgrid(g, g, [1.0], indexing="ij"), -1).reshape(-1, 3)  # the lid
+    rb = np.full(len(b), 0.05)
+    nb = np.tile([0.0, 0.0, 1.0], (len(b), 1))
+
+    def inside(p):
+        return p[:, 2] < 1.0
+
+    system = OverlapSystem(x, r, b, rb, 0.3, nb, inside)
+    force, count, molr, energy = system.forces()
+    reach = 1.3 * r.max() + rb.max()  # the boundary list's cutoff: both radii and the skin
+    f_ref, c_ref, m_ref, e_ref = _brute_force(x, r, b, rb, nb, ~inside(x), reach)
+    assert np.allclose(force.T, f_ref, rtol=1e-12, atol=1e-14)
+    assert np.array_equal(count, c_ref)
+    assert molr == pytest.approx(m_ref, rel=1e-12) and energy == pytest.approx(e_ref, rel=1e-12)
+    assert count[:2].min() > 0 and molr > 1.0  # the escaped centres are held at touching depth

@@ -1,0 +1,181 @@
+"""packmesh against gmsh's own 3D mesher on the unit cube, in one run.
+
+    python examples/benchmark.py [--sizes 1000,10000,100000,1000000] [--quick] [--json FILE] [--png FILE]
+
+For each n: packmesh's wall seconds split by phase, iterations, ms per iteration, peak RSS and
+bytes per sphere, density and coordination; and gmsh's 3D mesh of the same cube with the same
+node count (internal plus boundary spheres), its seconds and peak RSS. Every measurement runs
+in a fresh subprocess, so peak RSS is that run's alone and imports are not shared. The ratios
+(packmesh over gmsh at the same n, and t(n) over t(n / 10)) are the figures that count: both
+sides run on the same machine within minutes of each other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+CUBE = Path(__file__).resolve().parent.parent / "geometries" / "cube.geo"
+# gmsh tetra vertices per unit volume at mesh size h, times h^3 (measured on the unit cube).
+_GMSH_NODES_H3 = 1.43
+
+
+def _peak_rss() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _worker_pack(n: int, seed: int, out: str) -> dict:
+    """One packing in this process: phase seconds and the numbers of the report."""
+    import packmesh
+
+    t0 = time.perf_counter()
+    base = _peak_rss()
+    result = packmesh.pack(CUBE, n, seed=seed)
+    t_export = time.perf_counter()
+    result.write(out)
+    export = time.perf_counter() - t_export
+    rep = result.report
+    phases = dict(rep["phase_seconds"])
+    phases["export"] = export
+    return {
+        "n": n,
+        "n_boundary": rep["n_boundary"],
+        "seconds": time.perf_counter() - t0,
+        "phase_seconds": phases,
+        "iterations": rep["iterations"],
+        "ms_per_iteration": 1e3 * (phases["pre-expansion"] + phases["shrinking"]) / max(rep["iterations"], 1),
+        "peak_rss": _peak_rss(),
+        "import_rss": base,
+        "packing_density": rep["packing_density"],
+        "mean_coordination": rep["mean_coordination"],
+        "converged": rep["converged"],
+        "n_outside": rep["n_outside"],
+        "max_overlap_rate": rep["max_overlap_rate"],
+    }
+
+
+def _worker_gmsh(nodes: int) -> dict:
+    """gmsh's default 3D mesh of the unit cube with about ``nodes`` nodes, in this process."""
+    from packmesh import gmsh_adapter
+
+    t0 = time.perf_counter()
+    h = (_GMSH_NODES_H3 / nodes) ** (1.0 / 3.0)
+    got = gmsh_adapter.mesh_unit_box(h)
+    return {"nodes": got, "size": h, "seconds": time.perf_counter() - t0, "peak_rss": _peak_rss()}
+
+
+def _run_worker(args: list[str]) -> dict:
+    proc = subprocess.run([sys.executable, __file__, "--worker", *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark worker {args} failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def gmsh_at(nodes: int) -> dict:
+    """gmsh at the node count, the size corrected once from a first measured run."""
+    first = _run_worker(["gmsh", str(nodes)])
+    if abs(first["nodes"] / nodes - 1.0) < 0.05:
+        return first
+    corrected = round(nodes * nodes / first["nodes"])
+    return _run_worker(["gmsh", str(corrected)])
+
+
+def fit_exponent(n: list[float], t: list[float]) -> float:
+    """Slope of log t against log n (least squares); nan with fewer than two sizes."""
+    if len(n) < 2:
+        return math.nan
+    return float(np.polyfit(np.log(n), np.log(t), 1)[0])
+
+
+def plot(rows: list[dict], path: Path) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    n = [r["n"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for key, label in (("seconds", "packmesh"), ("gmsh_seconds", "gmsh 3D mesh, same node count")):
+        pts = [(r["n"], r[key]) for r in rows if r.get(key)]
+        if pts:
+            x, y = zip(*pts)
+            ax.loglog(x, y, "o-", label=f"{label} (slope {fit_exponent(list(x), list(y)):.2f})")
+    ax.set_xlabel("internal spheres n")
+    ax.set_ylabel("wall seconds")
+    ax.set_title(f"unit cube, {min(n)}-{max(n)} spheres")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=150, bbox_inches="tight")
+    plt.close(fig)
+    return True
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="1000,10000,100000,1000000")
+    parser.add_argument("--quick", action="store_true", help="sizes 300,1000 (a smoke run)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=Path("benchmark.json"))
+    parser.add_argument("--png", type=Path, help="log-log plot of seconds against n")
+    parser.add_argument("--no-gmsh", action="store_true", help="packmesh only")
+    args = parser.parse_args(argv)
+    sizes = [300, 1000] if args.quick else [int(s) for s in args.sizes.split(",")]
+    tmp = args.json.with_suffix(".pack.npz")
+    rows = []
+    head = (f"{'n':>8}{'nodes':>9}{'total s':>9}{'mesh':>7}{'seed':>7}{'pre':>7}{'shrink':>8}{'metric':>7}"
+            f"{'export':>7}{'iters':>7}{'ms/it':>7}{'MB':>7}{'B/sph':>7}{'dens':>7}{'Z':>6}"
+            f"{'gmsh s':>8}{'gmsh MB':>8}{'ratio':>7}")
+    print(head)
+    for n in sizes:
+        row = _run_worker(["pack", str(n), str(args.seed), str(tmp)])
+        ph = row["phase_seconds"]
+        nodes = n + row["n_boundary"]
+        row["nodes"] = nodes
+        row["bytes_per_sphere"] = (row["peak_rss"] - row["import_rss"]) / n
+        if not args.no_gmsh:
+            g = gmsh_at(nodes)
+            row.update(gmsh_nodes=g["nodes"], gmsh_seconds=g["seconds"], gmsh_peak_rss=g["peak_rss"])
+            row["ratio_to_gmsh"] = row["seconds"] / g["seconds"]
+        rows.append(row)
+        gm = (f"{row['gmsh_seconds']:>8.2f}{row['gmsh_peak_rss'] / 2**20:>8.0f}{row['ratio_to_gmsh']:>7.2f}"
+              if "gmsh_seconds" in row else f"{'-':>8}{'-':>8}{'-':>7}")
+        print(f"{n:>8}{nodes:>9}{row['seconds']:>9.2f}{ph['surface_mesh'] + ph['geometry']:>7.2f}"
+              f"{ph['seeding']:>7.2f}{ph['pre-expansion']:>7.2f}{ph['shrinking']:>8.2f}{ph['metrics']:>7.2f}"
+              f"{ph['export']:>7.2f}{row['iterations']:>7}{row['ms_per_iteration']:>7.2f}"
+              f"{row['peak_rss'] / 2**20:>7.0f}{row['bytes_per_sphere']:>7.0f}{row['packing_density']:>7.3f}"
+              f"{row['mean_coordination']:>6.2f}{gm}", flush=True)
+    tmp.unlink(missing_ok=True)
+    growth = [b["seconds"] / a["seconds"] * (a["n"] / b["n"]) for a, b in zip(rows, rows[1:])]
+    summary = {
+        "rows": rows,
+        "exponent": fit_exponent([r["n"] for r in rows], [r["seconds"] for r in rows]),
+        "gmsh_exponent": fit_exponent([r["n"] for r in rows if "gmsh_seconds" in r],
+                                      [r["gmsh_seconds"] for r in rows if "gmsh_seconds" in r]),
+        "time_ratio_per_decade": [b["seconds"] / a["seconds"] for a, b in zip(rows, rows[1:])],
+        "normalised_growth": growth,
+    }
+    print(f"fitted exponent: packmesh {summary['exponent']:.2f}, gmsh {summary['gmsh_exponent']:.2f}; "
+          "t(next)/t(previous): " + ", ".join(f"{x:.1f}" for x in summary["time_ratio_per_decade"]))
+    args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    if args.png:
+        plot(rows, args.png)
+    return summary
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        kind, *rest = sys.argv[2:]
+        res = _worker_pack(int(rest[0]), int(rest[1]), rest[2]) if kind == "pack" else _worker_gmsh(int(rest[0]))
+        print(json.dumps(res))
+    else:
+        main()

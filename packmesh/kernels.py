@@ -1,0 +1,125 @@
+"""Compiled inner loops of the packing engine (numba).
+
+Each iteration of the engine visits every pair of its Verlet lists once. In NumPy that is a
+dozen gathers and temporaries per pair plus ``np.bincount`` scatters; one fused loop that reads
+the two centres, tests the overlap and adds the force to both spheres does the same work in a
+single pass without temporaries (4-8x faster per iteration, see ``examples/benchmark.py``).
+The loops are serial: pairs are stored once (i < j), so each force is added to both ends.
+
+Arrays follow :class:`packmesh.packing.OverlapSystem`: coordinates as (3, n) rows, pair
+indices as int32 arrays.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+_JIT = {"cache": True, "nogil": True, "boundscheck": False}
+
+
+@nb.njit(**_JIT)
+def internal_forces(
+    X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray, count: np.ndarray
+) -> tuple[float, float]:
+    """Add the overlap forces of internal pairs (i[p], j[p]) to F (3, n) and their contacts to
+    count (n,). Returns (largest overlap rate, sum of squared overlaps)."""
+    molr = 0.0
+    e2 = 0.0
+    x0, x1, x2 = X[0], X[1], X[2]
+    f0, f1, f2 = F[0], F[1], F[2]
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0 = x0[a] - x0[b]
+        d1 = x1[a] - x1[b]
+        d2 = x2[a] - x2[b]
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        rs = r[a] + r[b]
+        if dd < rs * rs:
+            dist = np.sqrt(dd)
+            ov = rs - dist
+            w = ov / max(dist, 1e-300)
+            f0[a] += w * d0
+            f1[a] += w * d1
+            f2[a] += w * d2
+            f0[b] -= w * d0
+            f1[b] -= w * d1
+            f2[b] -= w * d2
+            count[a] += 1
+            count[b] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+    return molr, e2
+
+
+@nb.njit(**_JIT)
+def behind_wall(X: np.ndarray, B: np.ndarray, NB: np.ndarray, i: np.ndarray, j: np.ndarray, flag: np.ndarray) -> int:
+    """Mark in flag (n,) the internal spheres whose centre is behind the tangent plane of a
+    boundary sphere of their list (pairs (i[p], j[p])); returns how many were marked."""
+    marked = 0
+    for p in range(i.shape[0]):
+        a = i[p]
+        if flag[a]:
+            continue
+        b = j[p]
+        out = (X[0, a] - B[0, b]) * NB[0, b] + (X[1, a] - B[1, b]) * NB[1, b] + (X[2, a] - B[2, b]) * NB[2, b]
+        if out > 0.0:
+            flag[a] = True
+            marked += 1
+    return marked
+
+
+@nb.njit(**_JIT)
+def boundary_forces(
+    X: np.ndarray,
+    r: np.ndarray,
+    B: np.ndarray,
+    rb: np.ndarray,
+    NB: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    escaped: np.ndarray,
+    F: np.ndarray,
+    count: np.ndarray,
+) -> tuple[float, float]:
+    """Add the forces of internal-boundary pairs to F and count; returns (molr, sum ov^2).
+
+    A pair overlaps as two spheres do, except that a sphere flagged ``escaped`` (its centre
+    is outside the container) is pushed back along the inward normal of each boundary sphere
+    whose tangent plane it is behind, by the touching depth ``ri + rj + out``. NB may have
+    zero columns when the wall has no normals (then nothing is escaped).
+    """
+    molr = 0.0
+    e2 = 0.0
+    one_sided = NB.shape[1] > 0
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0 = X[0, a] - B[0, b]
+        d1 = X[1, a] - B[1, b]
+        d2 = X[2, a] - B[2, b]
+        rs = r[a] + rb[b]
+        if one_sided and escaped[a]:
+            out = d0 * NB[0, b] + d1 * NB[1, b] + d2 * NB[2, b]
+            if out > 0.0:
+                ov = rs + out
+                F[0, a] -= NB[0, b] * ov
+                F[1, a] -= NB[1, b] * ov
+                F[2, a] -= NB[2, b] * ov
+                count[a] += 1
+                molr = max(molr, ov / rs)
+                e2 += ov * ov
+                continue
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        if dd < rs * rs:
+            dist = np.sqrt(dd)
+            ov = rs - dist
+            w = ov / max(dist, 1e-300)
+            F[0, a] += w * d0
+            F[1, a] += w * d1
+            F[2, a] += w * d2
+            count[a] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+    return molr, e2
