@@ -3,7 +3,8 @@
     python examples/benchmark.py [--sizes 1000,10000,100000,1000000] [--quick] [--json FILE] [--png FILE]
 
 For each n: packmesh's wall seconds split by phase, iterations, ms per iteration, peak RSS and
-bytes per sphere, density and coordination; and gmsh's 3D mesh of the same cube with the same
+bytes per sphere (the growth of peak RSS from the previous size per added sphere), density and
+coordination; and gmsh's 3D mesh of the same cube with the same
 node count (internal plus boundary spheres), its seconds and peak RSS. Every measurement runs
 in a fresh subprocess, so peak RSS is that run's alone and imports are not shared. The ratios
 (packmesh over gmsh at the same n, and t(n) over t(n / 10)) are the figures that count: both
@@ -141,7 +142,10 @@ def main(argv: list[str] | None = None) -> dict:
         ph = row["phase_seconds"]
         nodes = n + row["n_boundary"]
         row["nodes"] = nodes
-        row["bytes_per_sphere"] = (row["peak_rss"] - row["import_rss"]) / n
+        # marginal memory: the growth of peak RSS from the previous size, per added sphere
+        prev = rows[-1] if rows else None
+        row["bytes_per_sphere"] = ((row["peak_rss"] - prev["peak_rss"]) / (n - prev["n"]) if prev
+                                   else (row["peak_rss"] - row["import_rss"]) / n)
         if not args.no_gmsh:
             g = gmsh_at(nodes)
             row.update(gmsh_nodes=g["nodes"], gmsh_seconds=g["seconds"], gmsh_peak_rss=g["peak_rss"])

@@ -2,6 +2,10 @@
 solid fraction against distance from the wall.
 
     python examples/structure.py --geometry geometries/cube.geo --n 10000 --out out/structure
+    python examples/structure.py --geometry geometries/button.geo --surfaces 4,5,6,7 --out out/button
+
+``--surfaces`` measures the wall profile against those surfaces only (the button's four hole
+walls above), over the points nearer to them than to any other wall.
 
 Prints the first peak of g(r) and the wall profile; with matplotlib (`pip install .[plot]`)
 writes rdf.png, coordination.png and wall_profile.png.
@@ -19,8 +23,9 @@ import packmesh
 from packmesh import metrics
 
 
-def analyse(result: packmesh.Packing, r_max_diameters: float = 3.0) -> dict:
-    """g(r) of spheres farther than ``r_max`` from the walls, Z histogram, wall profile."""
+def analyse(result: packmesh.Packing, r_max_diameters: float = 3.0, surfaces: list[int] | None = None) -> dict:
+    """g(r) of spheres farther than ``r_max`` from the walls, Z histogram, wall profile
+    (against the wall's ``surfaces`` only, if given)."""
     d = 2.0 * float(result.radius.mean())
     r_max = r_max_diameters * d
     far = metrics.wall_distance(result.centres, result.boundary.points, upper=1.01 * r_max) > r_max
@@ -30,7 +35,16 @@ def analyse(result: packmesh.Packing, r_max_diameters: float = 3.0) -> dict:
     region = metrics.wall_distance(lattice.points, result.boundary.points, upper=0.51 * r_max) > 0.5 * r_max
     rho = np.count_nonzero(bulk) / max(np.count_nonzero(region) * lattice.weight, 1e-300)
     r, g = metrics.radial_distribution(result.centres, far, rho, r_max, bins=300)
-    dist, phi = metrics.wall_density_profile(lattice, result.centres, result.radius, result.boundary.points)
+    wall = result.boundary.points
+    if surfaces:
+        own = np.isin(result.boundary.surface_tag, surfaces)
+        if not own.any() or own.all():
+            raise SystemExit(f"--surfaces {surfaces}: no boundary sphere on them, or every one")
+        wall = wall[own]
+        nearer = (metrics.wall_distance(lattice.points, wall)
+                  < metrics.wall_distance(lattice.points, result.boundary.points[~own]))
+        lattice = metrics.Lattice(lattice.points[nearer], lattice.weight)
+    dist, phi = metrics.wall_density_profile(lattice, result.centres, result.radius, wall)
     return {
         "r_over_d": (r / d).tolist(),
         "g": g.tolist(),
@@ -81,10 +95,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--n", type=int, default=10000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("out/structure"))
+    parser.add_argument("--surfaces", help="comma-separated surface tags: the wall profile against these only")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     result = packmesh.pack(args.geometry, args.n, seed=args.seed)
-    data = analyse(result)
+    data = analyse(result, surfaces=[int(t) for t in args.surfaces.split(",")] if args.surfaces else None)
     (args.out / "structure.json").write_text(json.dumps(data) + "\n")
     plot(data, args.out)
     print(f"first peak of g(r) at r/d = {data['first_peak_r_over_d']:.3f} "

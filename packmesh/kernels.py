@@ -123,3 +123,76 @@ def boundary_forces(
             molr = max(molr, ov / rs)
             e2 += ov * ov
     return molr, e2
+
+
+@nb.njit(**_JIT)
+def _grid_pairs(
+    P: np.ndarray, cell: np.ndarray, Q: np.ndarray, cell_start: np.ndarray, order: np.ndarray,
+    dims: np.ndarray, cutoff2: float, same: bool, fill: bool, start: np.ndarray, out_i: np.ndarray, out_j: np.ndarray,
+) -> None:
+    """The pair loop of :func:`grid_pairs`: counts (fill False, into start[a + 1]) or writes
+    (fill True, from start[a]) the pairs of every query point a."""
+    n = P.shape[1]
+    d1, d2 = dims[1], dims[2]
+    for a in range(n):
+        found = 0
+        pos = start[a] if fill else 0
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                # within one set, half of the columns suffice: the other half finds the pair
+                # from b's side; in a's own column the index order decides
+                if same and (ox < 0 or (ox == 0 and oy < 0)):
+                    continue
+                own = same and ox == 0 and oy == 0
+                base = ((cell[0, a] + ox) * d1 + (cell[1, a] + oy)) * d2 + cell[2, a]
+                for t in range(cell_start[base - 1], cell_start[base + 2]):
+                    b = order[t]
+                    if own and b <= a:
+                        continue
+                    e0 = P[0, a] - Q[0, b]
+                    e1 = P[1, a] - Q[1, b]
+                    e2 = P[2, a] - Q[2, b]
+                    if e0 * e0 + e1 * e1 + e2 * e2 < cutoff2:
+                        if fill:
+                            out_i[pos] = a
+                            out_j[pos] = b
+                            pos += 1
+                        found += 1
+        if not fill:
+            start[a + 1] = found
+
+
+# The grid never has more cells than this many per point (a coarser cell only adds candidates).
+_CELLS_PER_POINT = 8
+
+
+def grid_pairs(P: np.ndarray, Q: np.ndarray | None, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs closer than ``cutoff`` between the (3, n) points P and the (3, m) points Q, or
+    within P (each pair once) when Q is None: linked cells of size >= ``cutoff``, the
+    three cells along z of each of the 9 columns around a point being one contiguous range.
+    O(n + m). Returns int32 index arrays (i into P, j into Q or P), ordered by i."""
+    same = Q is None
+    Q = P if Q is None else Q
+    n = P.shape[1]
+    if n == 0 or Q.shape[1] == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.int32)
+    lo = np.minimum(P.min(axis=1), Q.min(axis=1))
+    span = np.maximum(P.max(axis=1), Q.max(axis=1)) - lo
+    size = max(cutoff, (float(np.prod(span + cutoff)) / (_CELLS_PER_POINT * (n + Q.shape[1]))) ** (1.0 / 3.0))
+    # one empty layer of cells on every side, so that neighbour cells never wrap around
+    lo = lo - size
+    dims = np.floor((span + 2.0 * size) / size).astype(np.int64) + 2
+    cq = np.floor((Q - lo[:, None]) / size).astype(np.int64)
+    keys = (cq[0] * dims[1] + cq[1]) * dims[2] + cq[2]
+    order = np.argsort(keys, kind="stable").astype(np.int32)
+    cell_start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+    cell_start[1:] = np.cumsum(np.bincount(keys, minlength=int(np.prod(dims))))
+    cp = cq if same else np.floor((P - lo[:, None]) / size).astype(np.int64)
+    start = np.zeros(n + 1, dtype=np.int64)
+    empty = np.zeros(0, np.int32)
+    _grid_pairs(P, cp, Q, cell_start, order, dims, cutoff * cutoff, same, False, start, empty, empty)
+    np.cumsum(start, out=start)
+    out_i = np.empty(start[-1], dtype=np.int32)
+    out_j = np.empty(start[-1], dtype=np.int32)
+    _grid_pairs(P, cp, Q, cell_start, order, dims, cutoff * cutoff, same, True, start, out_i, out_j)
+    return out_i, out_j

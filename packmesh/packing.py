@@ -28,7 +28,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from . import kernels
 from .errors import InputError
@@ -170,7 +171,6 @@ class OverlapSystem:
         self.ids = np.arange(self.n)  # original index of each sphere still in the system
         self.n_start = self.n
         self.skin_fraction = skin
-        self.btree = cKDTree(self.B.T) if self.B.shape[1] else None
         self.rebuilds = 0
         self._build()
 
@@ -182,18 +182,9 @@ class OverlapSystem:
     def _build(self) -> None:
         self.skin = self.skin_fraction * float(self.r.max())
         rmax = float(self.r.max())
-        tree = cKDTree(self.X.T)
-        pairs = tree.query_pairs(2.0 * rmax + self.skin, output_type="ndarray")
-        # int32 halves the lists' memory and bandwidth; n and m stay far below 2**31
-        self.i = np.ascontiguousarray(pairs[:, 0], dtype=np.int32)
-        self.j = np.ascontiguousarray(pairs[:, 1], dtype=np.int32)
-        del pairs
-        if self.btree is not None:
-            m = tree.sparse_distance_matrix(
-                self.btree, rmax + float(self.rb.max()) + self.skin, output_type="ndarray"
-            )
-            self.bi = m["i"].astype(np.int32)
-            self.bj = m["j"].astype(np.int32)
+        self.i, self.j = kernels.grid_pairs(self.X, None, 2.0 * rmax + self.skin)
+        if self.B.shape[1]:
+            self.bi, self.bj = kernels.grid_pairs(self.X, self.B, rmax + float(self.rb.max()) + self.skin)
         else:
             self.bi = self.bj = np.zeros(0, dtype=np.int32)
         self.X_ref = self.X.copy()
@@ -252,6 +243,44 @@ class OverlapSystem:
         np.maximum.at(worst, ia, rate)
         facing = (count >= 2) & (np.sqrt((mean * mean).sum(0)) < 0.5)
         return np.flatnonzero(facing & (worst >= 0.5 * molr))
+
+    def plugs(self, molr_tol: float) -> np.ndarray | None:
+        """Spheres that keep overlaps of molr_tol or more open after the packing around them
+        has come apart: one per cluster, the most loaded; None while the packing is jammed.
+
+        A cluster of spheres held together by overlaps is a plug when it does not span the
+        packing (fewer than ``_PLUG_SHARE`` of the spheres) yet holds an overlap of molr_tol
+        or more: spheres wedged in a narrow part of the container (a column a few diameters
+        wide) whose bumpy wall of boundary spheres holds them like friction, so that the part
+        jams at a smaller radius than the rest. A jammed packing is one cluster spanning
+        nearly every sphere. Returns the indices of the plugs' most loaded spheres (empty if
+        nothing overlaps by molr_tol), or None if a spanning cluster holds such an overlap.
+        """
+        n = self.n
+        X, i, j = self.X, self.i, self.j
+        d = np.sqrt(sum((np.take(X[k], i) - np.take(X[k], j)) ** 2 for k in range(3)))
+        rs = np.take(self.r, i) + np.take(self.r, j)
+        a = np.flatnonzero(d < rs)
+        _, bd2, brs = self._boundary_geometry()
+        b = np.flatnonzero(bd2 < brs * brs)
+        rate_i = (rs[a] - d[a]) / rs[a]
+        rate_b = (brs[b] - np.sqrt(bd2[b])) / brs[b]
+        load = np.bincount(i[a], rate_i, n) + np.bincount(j[a], rate_i, n) + np.bincount(self.bi[b], rate_b, n)
+        hot = np.zeros(n, dtype=bool)
+        hot[i[a][rate_i >= molr_tol]] = hot[j[a][rate_i >= molr_tol]] = True
+        hot[self.bi[b][rate_b >= molr_tol]] = True
+        if not hot.any():
+            return np.zeros(0, dtype=np.intp)
+        graph = coo_matrix((np.ones(len(a)), (i[a], j[a])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        size = np.bincount(label)
+        clusters = np.unique(label[hot])
+        if size[clusters].max() >= _PLUG_SHARE * n:
+            return None
+        cand = np.flatnonzero(np.isin(label, clusters))
+        order = np.lexsort((-load[cand], label[cand]))
+        first = np.r_[True, np.diff(label[cand][order]) != 0]
+        return cand[order][first]
 
     def drop(self, idx: np.ndarray) -> np.ndarray:
         """Remove the spheres ``idx``; returns the (n_old,) mask of those kept."""
@@ -352,16 +381,19 @@ class _Run:
         return self.iterations >= self.p.max_iterations
 
 
+# A cluster of overlapping spheres with less than this share of all does not span the packing;
+# if it still holds an overlap above tolerance it is a plug (OverlapSystem.plugs).
+_PLUG_SHARE = 0.5
 # At most this share of the spheres is removed as trapped; beyond it the container is too thin
 # for the sphere size as a whole, and the run is left to report itself unconverged.
 _MAX_TRAPPED_SHARE = 0.02
 
 
-def _remove_trapped(system: OverlapSystem, run: _Run, molr: float) -> bool:
-    """Remove spheres trapped between facing walls (see OverlapSystem.trapped); True if any."""
-    idx = system.trapped(molr)
+def _remove(system: OverlapSystem, run: _Run, idx: np.ndarray | None) -> bool:
+    """Remove the spheres ``idx`` unless none are given or more than ``_MAX_TRAPPED_SHARE``
+    of the start count would be gone; True if removed."""
     n0 = system.n_start
-    if len(idx) == 0 or n0 - system.n + len(idx) > _MAX_TRAPPED_SHARE * n0:
+    if idx is None or len(idx) == 0 or n0 - system.n + len(idx) > _MAX_TRAPPED_SHARE * n0:
         return False
     keep = system.drop(idx)
     if run.fire is not None:
@@ -395,7 +427,10 @@ def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float |
 class _Fire:
     """FIRE minimiser state (velocities, time step, mixing) that persists across shrink steps."""
 
-    DT_MAX = 0.3
+    # Below the stability limit (about 0.5) of the harmonic contact network with unit
+    # stiffness and mass; against 0.3, 15 % fewer iterations at equal density and
+    # coordination on the 10k cube (two seeds).
+    DT_MAX = 0.45
     DT_START = 0.1
     N_MIN = 5
     F_INC, F_DEC, ALPHA0, F_ALPHA = 1.1, 0.5, 0.1, 0.99
@@ -462,9 +497,11 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
     """Shrink towards the jamming point, minimising with FIRE after every radius change.
 
     From above, eq. 4 with ``fire_beta``. Once a shrink step has overshot (the minimum has
-    molr < molr_tol), the jamming radius is bracketed and the radius is bisected until the
-    bracket is narrower than ``fire_bracket``, so the accepted state (the lower end,
-    overlaps below molr_tol) sits within the contact tolerance of jamming.
+    molr < molr_tol, or overlaps that large only in plugs, see OverlapSystem.plugs), the
+    jamming radius is bracketed and the radius is bisected until the bracket is narrower than
+    ``fire_bracket``, so the accepted state (the lower end) sits within the contact tolerance
+    of jamming. Plugs left there lose their most loaded sphere, round by round, until the
+    overlaps are below molr_tol.
     Gives up (unconverged) if the mean radius falls below ``r_min``.
     Returns (molr, radius changes).
     """
@@ -476,16 +513,25 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
         molr = _fire_relax(system, run, fire, p.max_relax_per_shrink)
         if run.exhausted or system.r.mean() < r_min:
             return molr, steps
-        if molr >= p.molr_tol and _remove_trapped(system, run, molr):
+        if molr >= p.molr_tol and _remove(system, run, system.trapped(molr)):
             fire.reset()
             continue
-        if molr >= p.molr_tol:
+        plugs = system.plugs(p.molr_tol) if molr >= p.molr_tol else None
+        if molr >= p.molr_tol and plugs is None:
             hi = scale
+            if lo is not None and lo >= hi:
+                lo = None  # what looked unjammed below has jammed: bracket again from above
             new = scale * (1.0 - p.fire_beta * molr) if lo is None else math.sqrt(lo * hi)
         else:
+            # unjammed, or jammed only in plugs: the packing as a whole is below jamming
             lo = scale
             if hi is None or hi / lo - 1.0 < p.fire_bracket:
-                return molr, steps
+                if molr < p.molr_tol:
+                    return molr, steps
+                if not _remove(system, run, plugs):
+                    return molr, steps
+                fire.reset()
+                continue
             new = math.sqrt(lo * hi)
         system.r *= new / scale
         scale = new
@@ -548,7 +594,13 @@ def relax_and_shrink(
             molr = _paper_relax(system, run, p.max_relax_per_shrink, p.stall_rate)
             if molr < p.molr_tol or system.r.mean() < _GIVE_UP * r_target:
                 break
-            if _remove_trapped(system, run, molr):
+            if _remove(system, run, system.trapped(molr)):
+                continue
+            plugs = system.plugs(p.molr_tol)
+            if plugs is not None:
+                # the packing as a whole has unjammed; what holds molr open are plugs
+                if not _remove(system, run, plugs):
+                    break
                 continue
             system.r *= 1.0 - molr * p.beta
             shrinks += 1

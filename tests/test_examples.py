@@ -1,0 +1,61 @@
+"""The studies in examples/ at small size: complete, sane tables and files (speed is measured
+by the examples themselves, never here)."""
+
+import json
+import math
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _example(name):
+    return runpy.run_path(str(EXAMPLES / name))
+
+
+def test_benchmark_quick(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    summary = _example("benchmark.py")["main"](["--quick", "--json", str(out), "--png", str(tmp_path / "b.png")])
+    rows = summary["rows"]
+    assert [r["n"] for r in rows] == [300, 1000]
+    for r in rows:
+        assert r["converged"] and r["n_outside"] == 0 and r["max_overlap_rate"] < 2.0e-4
+        phases = r["phase_seconds"]
+        assert {"surface_mesh", "seeding", "pre-expansion", "shrinking", "metrics", "export"} <= set(phases)
+        assert all(v >= 0 for v in phases.values()) and sum(phases.values()) <= r["seconds"] * 1.01
+        assert r["iterations"] > 0 and r["ms_per_iteration"] > 0 and r["peak_rss"] > 0
+        # gmsh's mesh has about the same number of nodes as the packing
+        assert abs(r["gmsh_nodes"] / r["nodes"] - 1) < 0.15 and r["gmsh_seconds"] > 0
+        assert r["ratio_to_gmsh"] == pytest.approx(r["seconds"] / r["gmsh_seconds"])
+    assert math.isfinite(summary["exponent"]) and json.loads(out.read_text()) == json.loads(json.dumps(summary))
+    assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
+    table = capsys.readouterr().out
+    assert "gmsh s" in table and "fitted exponent" in table
+
+
+def test_overlap_study_small(tmp_path):
+    rows = _example("overlap_study.py")["main"](["--n", "300", "--rates", "0.4,0.5,0.7", "--out", str(tmp_path)])
+    assert [r["overlap"] for r in rows] == [0.4, 0.5, 0.7]
+    assert all(r["converged"] for r in rows)
+    # a denser boundary layer has more spheres: about (1 - overlap)^-2
+    counts = [r["n_boundary"] for r in rows]
+    assert counts[0] < counts[1] < counts[2]
+    assert counts[2] / counts[1] == pytest.approx((0.5 / 0.3) ** 2, rel=0.2)
+    assert rows[1]["seconds_vs_0.5"] == 1.0
+    assert json.loads((tmp_path / "overlap.json").read_text()) == rows
+    assert (tmp_path / "overlap.png").exists()
+
+
+def test_structure_button_hole_profile(tmp_path):
+    data = _example("structure.py")["main"](
+        ["--geometry", str(EXAMPLES.parent / "geometries" / "button.geo"), "--n", "1500", "--surfaces", "4,5,6,7",
+         "--out", str(tmp_path)])
+    x = np.array(data["wall_distance_over_d"])
+    phi = np.array(data["wall_solid_fraction"], dtype=float)
+    # the first layer next to the hole wall: a peak of solid fraction within about one
+    # diameter of the wall, above the mean of the next diameter (layering)
+    first = np.nanmax(phi[(x > 0.3) & (x < 1.2)])
+    assert first > np.nanmean(phi[(x > 1.2) & (x < 2.0)])

@@ -1,0 +1,36 @@
+"""A reduced run of every shape of the paper's Table 1 (the full-size table is
+examples/reproduce_table1.py). Each count keeps the thinnest part of the shape at least about
+five sphere radii across (the button is a 0.4 thick disc, the axle sleeve has a 0.11 web above
+its keyway, the civil structure has 0.5 slabs and 0.6 columns), so the bands are those of
+jammed random packings at small n, where the wall layers hold a large share of the spheres."""
+
+from pathlib import Path
+
+import pytest
+
+import packmesh
+from packmesh.metrics import max_overlap_rate
+
+GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
+
+# name, n, density (b) band, coordination band
+CASES = [
+    ("cube", 1000, (0.56, 0.64), (5.0, 6.2)),
+    ("gourd", 1000, (0.55, 0.64), (5.0, 6.2)),
+    ("button", 2500, (0.54, 0.64), (4.8, 6.2)),
+    ("axle_sleeve", 3000, (0.52, 0.63), (4.5, 6.2)),
+    # thin members jam at different radii (README, "Known limitations"): a lower band
+    ("civil_structure", 6000, (0.50, 0.63), (3.0, 6.2)),
+]
+
+
+@pytest.mark.parametrize(("name", "n", "density", "coordination"), CASES, ids=[c[0] for c in CASES])
+def test_reduced_table1_shape(name, n, density, coordination):
+    result = packmesh.pack(GEOMETRIES / f"{name}.geo", n, seed=0)
+    rep = result.report
+    assert rep["converged"]
+    assert rep["n_outside"] == 0 and result.container.contains(result.centres).all()
+    assert max_overlap_rate(result.centres, result.radius, result.boundary.points, result.boundary.radius) < 2.0e-4
+    assert rep["n_removed"] <= 0.02 * n
+    assert density[0] < rep["packing_density"] < density[1]
+    assert coordination[0] < rep["mean_coordination"] < coordination[1]
