@@ -196,3 +196,37 @@ def grid_pairs(P: np.ndarray, Q: np.ndarray | None, cutoff: float) -> tuple[np.n
     out_j = np.empty(start[-1], dtype=np.int32)
     _grid_pairs(P, cp, Q, cell_start, order, dims, cutoff * cutoff, same, True, start, out_i, out_j)
     return out_i, out_j
+
+
+@nb.njit(**_JIT)
+def fire_power(F: np.ndarray, V: np.ndarray) -> float:
+    """The power F . V of a FIRE step."""
+    p = 0.0
+    for k in range(3):
+        for a in range(F.shape[1]):
+            p += F[k, a] * V[k, a]
+    return p
+
+
+@nb.njit(**_JIT)
+def fire_move(X: np.ndarray, V: np.ndarray, F: np.ndarray, dt: float, alpha: float, cap: float) -> None:
+    """One FIRE update in place: V += dt F, mixed towards F by alpha (Bitzek et al. 2006), then
+    X += dt V with the largest component of the move limited to ``cap``."""
+    vv = 0.0
+    ff = 0.0
+    for k in range(3):
+        for a in range(F.shape[1]):
+            V[k, a] += dt * F[k, a]
+            vv += V[k, a] * V[k, a]
+            ff += F[k, a] * F[k, a]
+    mix = alpha * np.sqrt(vv / ff) if ff > 0.0 else 0.0
+    keep = 1.0 - alpha if ff > 0.0 else 1.0
+    big = 0.0
+    for k in range(3):
+        for a in range(F.shape[1]):
+            V[k, a] = keep * V[k, a] + mix * F[k, a]
+            big = max(big, abs(dt * V[k, a]))
+    scale = dt * min(1.0, cap / big) if big > 0.0 else dt
+    for k in range(3):
+        for a in range(F.shape[1]):
+            X[k, a] += scale * V[k, a]

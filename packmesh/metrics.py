@@ -34,16 +34,24 @@ class Lattice:
         return cls(pts, container.volume / max(len(pts), 1))
 
 
-def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, k: int = 4) -> np.ndarray:
-    """(K,) bool: whether each point lies inside one of the spheres (its ``k`` nearest centres checked)."""
+def covered(
+    points: np.ndarray, centres: np.ndarray, radius: np.ndarray, k: int = 4, chunk: int = 1_000_000
+) -> np.ndarray:
+    """(K,) bool: whether each point lies inside one of the spheres (its ``k`` nearest centres
+    checked), ``chunk`` points at a time to bound the temporaries."""
     if len(centres) == 0:
         return np.zeros(len(points), dtype=bool)
     k = min(k, len(centres))
-    d, j = cKDTree(centres).query(points, k=k, distance_upper_bound=float(radius.max()))
-    d, j = d.reshape(len(points), k), j.reshape(len(points), k)
-    ok = j < len(centres)
-    rj = np.where(ok, radius[np.minimum(j, len(centres) - 1)], 0.0)
-    return np.any(ok & (d < rj), axis=1)
+    tree = cKDTree(centres)
+    out = np.empty(len(points), dtype=bool)
+    for lo in range(0, len(points), chunk):
+        p = points[lo : lo + chunk]
+        d, j = tree.query(p, k=k, distance_upper_bound=float(radius.max()))
+        d, j = d.reshape(len(p), k), j.reshape(len(p), k)
+        ok = j < len(centres)
+        rj = np.where(ok, radius[np.minimum(j, len(centres) - 1)], 0.0)
+        out[lo : lo + chunk] = np.any(ok & (d < rj), axis=1)
+    return out
 
 
 def envelope_volume(lattice: Lattice, boundary_points: np.ndarray, boundary_radius: np.ndarray) -> float:

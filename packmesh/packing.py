@@ -446,8 +446,7 @@ class _Fire:
         self.positive = 0
 
     def step(self, system: OverlapSystem, f: np.ndarray) -> None:
-        p = float(np.einsum("ij,ij->", f, self.v))
-        if p > 0.0:
+        if kernels.fire_power(f, self.v) > 0.0:
             self.positive += 1
             if self.positive > self.N_MIN:
                 self.dt = min(self.dt * self.F_INC, self.DT_MAX)
@@ -458,19 +457,8 @@ class _Fire:
             self.alpha = self.ALPHA0
             system.X -= 0.5 * self.dt * self.v
             self.v[:] = 0.0
-        self.v += self.dt * f
-        vnorm = math.sqrt(float(np.einsum("ij,ij->", self.v, self.v)))
-        fnorm = math.sqrt(float(np.einsum("ij,ij->", f, f)))
-        if fnorm > 0.0:
-            self.v *= 1.0 - self.alpha
-            self.v += (self.alpha * vnorm / fnorm) * f
-        dx = self.dt * self.v
-        # keep any single move well inside the Verlet skin
-        cap = 0.25 * system.skin
-        big = float(np.max(np.abs(dx)))
-        if big > cap:
-            dx *= cap / big
-        system.X += dx
+        # a quarter of the Verlet skin caps any single move
+        kernels.fire_move(system.X, self.v, f, self.dt, self.alpha, 0.25 * system.skin)
 
 
 def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) -> float:

@@ -168,3 +168,18 @@ def test_force_kernel_matches_pairwise_sums():
     assert np.array_equal(count, c_ref)
     assert molr == pytest.approx(m_ref, rel=1e-12) and energy == pytest.approx(e_ref, rel=1e-12)
     assert count[:2].min() > 0 and molr > 1.0  # the escaped centres are held at touching depth
+
+
+def test_plugs_only_in_a_packing_that_has_come_apart():
+    # a simple cubic grid of spheres just apart, except a compressed row of three in a corner
+    g = np.arange(6) * 0.21
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    r = np.full(len(x), 0.1)
+    x[1] = x[0] + [0.0, 0.0, 0.19]
+    x[2] = x[1] + [0.0, 0.0, 0.19]
+    system = OverlapSystem(x, r, np.zeros((0, 3)), np.zeros(0), 0.3)
+    plug = system.plugs(TOL)
+    assert plug is not None and list(plug) == [1]  # the middle sphere carries both overlaps
+    # the same overlaps in a packing whose contacts span it: jammed, no plug
+    system = OverlapSystem(x, np.full(len(x), 0.1055), np.zeros((0, 3)), np.zeros(0), 0.3)
+    assert system.plugs(TOL) is None
