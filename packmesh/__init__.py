@@ -18,6 +18,7 @@ from .geometry import Container
 from .geometry import load as load_geometry
 from .packing import PackingParameters, estimate_radius
 from .pipeline import Packing, pack
+from .tetra import TetMesh, mesh_packing, tetrahedralize, to_skfem
 
 __all__ = [
     "BoundarySpheres",
@@ -29,11 +30,15 @@ __all__ = [
     "PackingParameters",
     "PackmeshError",
     "ResourceError",
+    "TetMesh",
     "UnsafeGeometryError",
     "__version__",
     "estimate_radius",
     "load_geometry",
     "make_boundary",
+    "mesh_packing",
     "pack",
     "read_npz",
+    "tetrahedralize",
+    "to_skfem",
 ]

@@ -1,4 +1,4 @@
-"""Command line: ``packmesh pack`` and ``packmesh info``.
+"""Command line: ``packmesh pack``, ``packmesh info`` and ``packmesh tetra``.
 
 Only this module turns packmesh exceptions into one-line messages and exit codes:
 1 for bad input or a failed run, 2 for usage errors, 3 for a run that wrote its results but
@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, pipeline
+from . import __version__, export, geometry, pipeline, tetra
 from .errors import OutputError, PackmeshError
 from .packing import METHODS, PackingParameters
 
@@ -111,13 +111,50 @@ def _parser() -> argparse.ArgumentParser:
                    help="stop after this many relaxation iterations (default %(default)s)")
     p.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--tet", metavar="MESH", help="also write the tetrahedral mesh on the nodes: .msh .vtu .xdmf")
 
     i = sub.add_parser("info", help="describe a geometry: volumes, groups, size, sphere counts")
     i.add_argument("geometry")
     i.add_argument("--spacing", type=_positive_float, action="append",
                    help="sphere diameter to estimate the count for (repeatable)")
     i.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
+    t = sub.add_parser("tetra", help="tetrahedral mesh on exactly the nodes of a packing")
+    t.add_argument("packing", help="a packing .npz written by packmesh pack")
+    t.add_argument("-o", "--output", required=True, help="mesh file: .msh (gmsh 4.1) .vtu .xdmf")
+    t.add_argument("--report", help="write the JSON mesh report here")
     return parser
+
+
+def _tetra_summary(report: dict) -> str:
+    rows = [
+        ("nodes (internal / boundary)", f"{report['n_internal']} / {report['n_boundary']}"),
+        ("tetrahedra / boundary faces", f"{report['n_tetrahedra']} / {report['n_boundary_faces']}"),
+        ("volume (error)", f"{report['volume']:.6g} ({100 * report['volume_error']:+.3f} %)"),
+        ("min / mean dihedral", f"{report['min_dihedral']:.2f} / {report['mean_dihedral']:.2f} deg"),
+        ("min dihedral before repair", f"{report['before_optimisation']['min_dihedral']:.2f} deg"),
+        ("tetrahedra below 5 / 10 deg", f"{report['n_below_5deg']} / {report['n_below_10deg']}"),
+        ("radius ratio q1 / median / q3", " / ".join(f"{q:.3f}" for q in report["radius_ratio_quartiles"])),
+        ("gmsh algorithm / flips", f"{report['algorithm']} / {report['flips']}"),
+        ("seconds", f"{report['seconds']:.2f}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _write_tetra(source, output: str, report_path: str | None) -> None:
+    mesh = tetra.mesh_packing(source)
+    mesh.write(output)
+    if report_path:
+        export.write_json(report_path, mesh.report)
+    print(_tetra_summary(mesh.report))
+
+
+def _cmd_tetra(args: argparse.Namespace) -> int:
+    tetra.check_mesh_path(args.output)
+    if args.report:
+        _check_json(args.report)
+    _write_tetra(args.packing, args.output, args.report)
+    return 0
 
 
 def _summary(report: dict) -> str:
@@ -148,6 +185,8 @@ def _cmd_pack(args: argparse.Namespace) -> int:
         export.check_writable(args.output)
     if args.report:
         _check_json(args.report)
+    if args.tet:
+        tetra.check_mesh_path(args.tet)
     progress = None if args.quiet else Progress(sys.stderr)
     try:
         result = pipeline.pack(
@@ -171,6 +210,8 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     if args.report:
         export.write_json(args.report, result.report)
     print(_summary(result.report))
+    if args.tet:
+        _write_tetra(result, args.tet, None)
     rep = result.report
     if not rep["converged"]:
         print(
@@ -212,7 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (so tests can call it in-process)."""
     args = _parser().parse_args(argv)
     try:
-        return {"pack": _cmd_pack, "info": _cmd_info}[args.command](args)
+        return {"pack": _cmd_pack, "info": _cmd_info, "tetra": _cmd_tetra}[args.command](args)
     except PackmeshError as exc:
         print(f"packmesh: error: {exc}", file=sys.stderr)
         return 1

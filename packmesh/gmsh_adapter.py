@@ -310,3 +310,141 @@ def _collect_triangles(surfaces: list[int]) -> SurfaceMesh:
     triangles = np.concatenate(tris)
     used, inverse = np.unique(triangles, return_inverse=True)
     return SurfaceMesh(coords[used].copy(), inverse.reshape(-1, 3), np.concatenate(owner))
+
+
+# 3D algorithms tried in turn for a volume mesh on given nodes: HXT (10) is the faster and gives
+# better tetrahedra after optimisation, but may insert a Steiner point to recover the boundary,
+# where the classic Delaunay (1) often does not.
+TET_ALGORITHMS = {"hxt": 10, "delaunay": 1}
+
+
+@dataclass
+class VolumeMesh:
+    """A tetrahedral mesh: nodes (N, 3) float64, tets (M, 4) int64 indices into ``nodes``."""
+
+    nodes: np.ndarray
+    tets: np.ndarray
+
+
+def _add_discrete_surfaces(points: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray) -> list[int]:
+    """Add one discrete surface per tag in ``triangle_surface``; node tag = point index + 1.
+
+    Each boundary node is added once, to the first surface that uses it; elements may refer to
+    nodes of other entities, so shared edges need no duplicated nodes.
+    """
+    tags = sorted(int(s) for s in np.unique(triangle_surface))
+    owned = np.zeros(len(points), dtype=bool)
+    next_element = 1
+    for s in tags:
+        gmsh.model.addDiscreteEntity(2, s)
+    for s in tags:
+        tri = triangles[triangle_surface == s]
+        nodes = np.unique(tri)
+        new = nodes[~owned[nodes]]
+        owned[new] = True
+        gmsh.model.mesh.addNodes(2, s, (new + 1).tolist(), points[new].ravel().tolist())
+    for s in tags:
+        tri = triangles[triangle_surface == s]
+        elements = list(range(next_element, next_element + len(tri)))
+        gmsh.model.mesh.addElementsByType(s, 2, elements, (tri + 1).ravel().tolist())
+        next_element += len(tri)
+    return tags
+
+
+def _embed_points(points: np.ndarray, embedded: np.ndarray, volume: int) -> None:
+    """Embed the nodes ``embedded`` (indices into ``points``) in ``volume`` as fixed points."""
+    tags = (embedded + 1).tolist()
+    for tag in tags:
+        gmsh.model.addDiscreteEntity(0, tag)
+        gmsh.model.mesh.addNodes(0, tag, [tag], points[tag - 1].tolist())
+    gmsh.model.mesh.embed(0, tags, 3, volume)
+
+
+def mesh_on_nodes(
+    points: np.ndarray,
+    triangles: np.ndarray,
+    triangle_surface: np.ndarray,
+    embedded: np.ndarray,
+    algorithm: str = "hxt",
+) -> VolumeMesh:
+    """Tetrahedralise the region bounded by ``triangles`` with exactly the given nodes.
+
+    points: (N, 3); triangles: (T, 3) indices into ``points``, a closed conforming surface;
+    triangle_surface: (T,) surface tag of each triangle; embedded: (K,) indices of the interior
+    nodes. gmsh meshes the volume of the surface loop with the interior nodes embedded and a
+    mesh size so large that it refines nothing, and no optimisation (see
+    :func:`optimize_current`). Raises GeometryError if gmsh fails or adds a node of its own.
+    Must run inside :func:`session`.
+    """
+    surfaces = _add_discrete_surfaces(points, triangles, triangle_surface)
+    loop = gmsh.model.geo.addSurfaceLoop(surfaces)
+    volume = gmsh.model.geo.addVolume([loop])
+    gmsh.model.geo.synchronize()
+    _embed_points(points, embedded, volume)
+    for name, value in (
+        ("Mesh.MeshSizeExtendFromBoundary", 0),
+        ("Mesh.MeshSizeFromPoints", 0),
+        ("Mesh.MeshSizeFromCurvature", 0),
+        ("Mesh.MeshSizeMin", 1e22),
+        ("Mesh.MeshSizeMax", 1e22),
+        ("Mesh.Algorithm3D", TET_ALGORITHMS[algorithm]),
+        ("Mesh.Optimize", 0),
+        ("Mesh.OptimizeNetgen", 0),
+        ("Mesh.Renumber", 0),  # keep node tag = point index + 1
+        ("Mesh.ElementOrder", 1),
+    ):
+        gmsh.option.setNumber(name, value)
+    try:
+        gmsh.model.mesh.generate(3)
+    except Exception as exc:
+        raise GeometryError(f"volume meshing failed: {_last_error(exc)}") from exc
+    return _tets_on(points)
+
+
+def optimize_current(points: np.ndarray) -> VolumeMesh:
+    """Run gmsh's default tetrahedron optimiser on the current volume mesh made by
+    :func:`mesh_on_nodes` and return the result, checked to be on the same ``points``."""
+    try:
+        gmsh.model.mesh.optimize("")
+    except Exception as exc:
+        raise GeometryError(f"mesh optimisation failed: {_last_error(exc)}") from exc
+    return _tets_on(points)
+
+
+def _tets_on(points: np.ndarray) -> VolumeMesh:
+    """The current model's tetrahedra, after checking that its nodes are exactly ``points``
+    (node tag = index + 1): none added, none moved."""
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    if len(tags) != len(points) or int(tags.max()) > len(points):
+        raise GeometryError(f"gmsh added {len(tags) - len(points)} nodes of its own to recover the boundary")
+    order = np.argsort(tags)
+    if not np.array_equal(coords.reshape(-1, 3)[order], points):
+        raise GeometryError("gmsh moved nodes while meshing the volume")
+    types, _, nodes = gmsh.model.mesh.getElements(3)
+    if 4 not in list(types):
+        raise GeometryError("gmsh made no tetrahedra (is the surface closed?)")
+    tets = nodes[list(types).index(4)].astype(np.int64).reshape(-1, 4) - 1
+    return VolumeMesh(points, tets)
+
+
+def mesh_volume(path: Path, size: float, allow_shell: bool = False) -> VolumeMesh:
+    """gmsh's own default 3D mesh of the geometry file ``path`` at uniform size ``size``.
+
+    Only the nodes used by tetrahedra are kept. Must run inside :func:`session`.
+    """
+    load(path, allow_shell)
+    _reset_size_controls()
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", 0.0)
+    try:
+        gmsh.model.mesh.generate(3)
+    except Exception as exc:
+        raise GeometryError(f"{path}: volume meshing failed: {_last_error(exc)}") from exc
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    lookup = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+    lookup[tags.astype(np.int64)] = np.arange(len(tags))
+    types, _, nodes = gmsh.model.mesh.getElements(3)
+    tets = np.concatenate([lookup[n.astype(np.int64)].reshape(-1, 4) for t, n in zip(types, nodes) if t == 4])
+    used, inverse = np.unique(tets, return_inverse=True)
+    return VolumeMesh(coords.reshape(-1, 3)[used].copy(), inverse.reshape(-1, 4))

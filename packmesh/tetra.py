@@ -1,0 +1,477 @@
+"""Tetrahedral meshes on exactly the nodes of a packing, for finite elements.
+
+The boundary nodes of a CAD container come with their surface triangulation (the gmsh surface
+mesh the boundary spheres sit on), a conforming surface mesh on exactly those nodes. gmsh meshes
+the volume inside it with the internal nodes embedded and a mesh size too large to refine
+anything, so it is conforming by construction and needs no carving; packmesh checks that gmsh
+added no node and moved none, then runs gmsh's tetrahedron optimiser (edge and face swaps only:
+every node is fixed) against slivers. The boundary faces of the mesh are the surface triangles
+themselves, so they lie on the container surface and carry its surface and physical tags.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import meshio
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import export, gmsh_adapter
+from .errors import GeometryError, InputError, OutputError
+
+# Dihedral angles (degrees) below which a tetrahedron is counted as a sliver in the report.
+SLIVER_ANGLES = (5.0, 10.0)
+# Flips are tried on every tetrahedron with a dihedral angle below this (degrees); a margin over
+# the 10 degrees asked for, since a flip is taken only if it raises the smallest angle involved.
+REPAIR_ANGLE = 15.0
+# Points closer than this fraction of the bounding-box diagonal count as duplicates.
+_DUPLICATE_TOL = 1e-9
+# Radius-ratio histogram bins.
+_RATIO_BINS = np.linspace(0.0, 1.0, 11)
+# Six edges (i, j) of a tetrahedron and the two vertices (k, l) off each edge.
+_EDGES = ((0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2), (2, 3, 0, 1))
+# Faces of a positively oriented tetrahedron, counter-clockwise seen from outside.
+_FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
+MESH_SUFFIXES = (".msh", ".vtu", ".xdmf")
+
+
+@dataclass(frozen=True)
+class TetMesh:
+    """A tetrahedral mesh on a packing's nodes.
+
+    points: (N, 3) the packing's nodes in its order (internal first); kind: (N,) int8 0/1;
+    tets: (M, 4) int64, positively oriented; faces: (F, 3) int64 boundary triangles, outward;
+    face_surface, face_physical: (F,) int32 surface tag and physical tag (-1 where none);
+    physical_names: {(dim, tag): name}; volume_physical: the physical tag of the tetrahedra.
+    """
+
+    points: np.ndarray
+    kind: np.ndarray
+    tets: np.ndarray
+    faces: np.ndarray
+    face_surface: np.ndarray
+    face_physical: np.ndarray
+    physical_names: dict[tuple[int, int], str]
+    volume_physical: int
+    report: dict = field(default_factory=dict)
+
+    def to_meshio(self) -> meshio.Mesh:
+        """Tetrahedra and boundary triangles, with cell data ``gmsh:physical``, ``gmsh:geometrical``
+        and ``surface_tag``, point data ``kind``, and the physical names as field data."""
+        m = len(self.tets)
+        return meshio.Mesh(
+            self.points,
+            [("tetra", self.tets), ("triangle", self.faces)],
+            point_data={"kind": self.kind.astype(np.int32)},
+            cell_data={
+                "gmsh:physical": [np.full(m, self.volume_physical, np.int32), self.face_physical.astype(np.int32)],
+                "gmsh:geometrical": [np.ones(m, np.int32), self.face_surface.astype(np.int32)],
+                "surface_tag": [np.full(m, -1, np.int32), self.face_surface.astype(np.int32)],
+            },
+            field_data={name: np.array([tag, dim]) for (dim, tag), name in self.physical_names.items()},
+        )
+
+    def write(self, path: str | Path) -> None:
+        """Write the mesh: ``.msh`` (gmsh 4.1), ``.vtu`` or ``.xdmf``; atomically."""
+        check_mesh_path(path)
+        suffix = Path(path).suffix.lower()
+        mesh = self.to_meshio()
+        with export.atomic_path(path) as tmp:
+            if suffix == ".msh":
+                meshio.gmsh.write(tmp, _msh_ready(mesh), fmt_version="4.1", binary=False)
+            elif suffix == ".xdmf":
+                meshio.xdmf.write(tmp, mesh, data_format="XML")
+            else:
+                meshio.write(tmp, mesh, file_format="vtu")
+
+
+def check_mesh_path(path: str | Path) -> None:
+    """Fail early if ``path`` is not a mesh format packmesh writes or cannot be created."""
+    if Path(path).suffix.lower() not in MESH_SUFFIXES:
+        raise OutputError(f"{path}: unknown mesh format '{Path(path).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
+    export.check_folder(path)
+
+
+def _msh_ready(mesh: meshio.Mesh) -> meshio.Mesh:
+    """A copy for meshio's gmsh writer, which takes a block's entity and physical tag from its
+    first cell: one triangle block per surface, physical tags >= 0 (gmsh has no -1), and each
+    node's entity (internal nodes in volume 1, boundary nodes on their smallest surface)."""
+    tets, faces = mesh.cells[0].data, mesh.cells[1].data
+    phys_vol, phys = mesh.cell_data["gmsh:physical"]
+    surface = mesh.cell_data["gmsh:geometrical"][1]
+    entity = np.full(len(mesh.points), np.iinfo(np.int32).max, dtype=np.int64)
+    np.minimum.at(entity, faces.ravel(), np.repeat(surface.astype(np.int64), 3))
+    on_surface = entity < np.iinfo(np.int32).max
+    dim_tags = np.column_stack([np.where(on_surface, 2, 3), np.where(on_surface, entity, 1)])
+    tags = np.unique(surface)
+    blocks = [faces[surface == s] for s in tags]
+    return meshio.Mesh(
+        mesh.points,
+        [("tetra", tets)] + [("triangle", b) for b in blocks],
+        point_data={"gmsh:dim_tags": dim_tags},
+        cell_data={
+            "gmsh:physical": [phys_vol] + [np.full(len(b), max(int(phys[surface == s][0]), 0)) for s, b in
+                                           zip(tags, blocks)],
+            "gmsh:geometrical": [np.ones(len(tets), np.int32)] + [np.full(len(b), s) for s, b in zip(tags, blocks)],
+        },
+        field_data=mesh.field_data,
+    )
+
+
+def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """(M,) signed volumes of the (M, 4) tetrahedra on the (N, 3) points."""
+    c = points[tets]
+    return np.einsum("ij,ij->i", c[:, 1] - c[:, 0], np.cross(c[:, 2] - c[:, 0], c[:, 3] - c[:, 0])) / 6.0
+
+
+def orient_positive(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """(M, 4) the tetrahedra with two vertices swapped where the volume was negative."""
+    out = tets.copy()
+    neg = tet_volumes(points, tets) < 0
+    out[neg] = out[neg][:, [1, 0, 2, 3]]
+    return out
+
+
+def dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """(M, 6) the dihedral angles in degrees at the six edges of each tetrahedron."""
+    c = points[tets]
+    out = np.empty((len(tets), 6))
+    for col, (i, j, k, m) in enumerate(_EDGES):
+        e = c[:, j] - c[:, i]
+        e /= np.linalg.norm(e, axis=1, keepdims=True)
+        # the two faces through the edge, projected onto the plane normal to it
+        a = c[:, k] - c[:, i]
+        b = c[:, m] - c[:, i]
+        a -= np.einsum("ij,ij->i", a, e)[:, None] * e
+        b -= np.einsum("ij,ij->i", b, e)[:, None] * e
+        cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        out[:, col] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
+def radius_ratio(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """(M,) 3 r_in / R_circ of each tetrahedron: 1 for the regular one, 0 for a flat one."""
+    c = points[tets]
+    a, b, d = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], c[:, 3] - c[:, 0]
+    six_v = np.abs(np.einsum("ij,ij->i", a, np.cross(b, d)))
+    area = sum(0.5 * np.linalg.norm(np.cross(c[:, q] - c[:, p], c[:, r] - c[:, p]), axis=1) for p, q, r in _FACES)
+    r_in = 0.5 * six_v / area  # 3 V / A
+    num = (np.einsum("ij,ij->i", a, a)[:, None] * np.cross(b, d) + np.einsum("ij,ij->i", b, b)[:, None]
+           * np.cross(d, a) + np.einsum("ij,ij->i", d, d)[:, None] * np.cross(a, b))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_circ = np.linalg.norm(num, axis=1) / (2.0 * six_v)
+        return np.nan_to_num(3.0 * r_in / r_circ, nan=0.0, posinf=0.0)
+
+
+def quality(points: np.ndarray, tets: np.ndarray) -> dict:
+    """Dihedral angles (min, mean, slivers below 5 and 10 degrees) and radius-ratio statistics."""
+    dihedral = dihedral_angles(points, tets)
+    worst = dihedral.min(axis=1)
+    rho = radius_ratio(points, tets)
+    hist, _ = np.histogram(rho, bins=_RATIO_BINS)
+    return {
+        "n_tetrahedra": int(len(tets)),
+        "min_dihedral": float(worst.min()),
+        "mean_dihedral": float(dihedral.mean()),
+        **{f"n_below_{a:g}deg": int(np.count_nonzero(worst < a)) for a in SLIVER_ANGLES},
+        "radius_ratio_min": float(rho.min()),
+        "radius_ratio_quartiles": [float(q) for q in np.quantile(rho, [0.25, 0.5, 0.75])],
+        "radius_ratio_histogram": {"edges": [round(float(e), 2) for e in _RATIO_BINS], "counts": hist.tolist()},
+    }
+
+
+class _LocalMesh:
+    """The tetrahedra around some vertices, with face and edge maps, for local flips.
+
+    tets: id -> (4,) vertex tuple (None once replaced); faces / edges: sorted vertex tuple -> set of ids.
+    """
+
+    def __init__(self, tets: np.ndarray, ids: np.ndarray):
+        self.tets: dict[int, tuple[int, ...] | None] = {}
+        self.faces: dict[tuple[int, ...], set[int]] = {}
+        self.edges: dict[tuple[int, ...], set[int]] = {}
+        self.next_id = len(tets)
+        for i in ids.tolist():
+            self._add(int(i), tuple(int(v) for v in tets[i]))
+
+    def _keys(self, t: tuple[int, ...]):
+        faces = [tuple(sorted((t[a], t[b], t[c]))) for a, b, c in _FACES]
+        edges = [tuple(sorted((t[i], t[j]))) for i, j, _, _ in _EDGES]
+        return faces, edges
+
+    def _add(self, i: int, t: tuple[int, ...]) -> None:
+        self.tets[i] = t
+        faces, edges = self._keys(t)
+        for f in faces:
+            self.faces.setdefault(f, set()).add(i)
+        for e in edges:
+            self.edges.setdefault(e, set()).add(i)
+
+    def replace(self, old: list[int], new: list[tuple[int, ...]]) -> list[int]:
+        for i in old:
+            faces, edges = self._keys(self.tets[i])
+            for f in faces:
+                self.faces[f].discard(i)
+            for e in edges:
+                self.edges[e].discard(i)
+            self.tets[i] = None
+        ids = []
+        for t in new:
+            self._add(self.next_id, t)
+            ids.append(self.next_id)
+            self.next_id += 1
+        return ids
+
+    def candidates(self, i: int) -> list[tuple[list[int], list[tuple[int, ...]]]]:
+        """The 2-3 flips over the four faces and the 3-2 flips of the six edges of tet ``i``:
+        (tets removed, tets added), before any validity check."""
+        t = self.tets[i]
+        out = []
+        for a, b, c in _FACES:
+            face = tuple(sorted((t[a], t[b], t[c])))
+            other = self.faces[face] - {i}
+            if len(other) == 1:  # an interior face
+                j = other.pop()
+                d = next(v for v in t if v not in face)
+                e = next(v for v in self.tets[j] if v not in face)
+                p, q, r = face
+                out.append(([i, j], [(p, q, d, e), (q, r, d, e), (r, p, d, e)]))
+        for u, v, _, _ in _EDGES:
+            edge = tuple(sorted((t[u], t[v])))
+            ring = self.edges[edge]
+            if len(ring) == 3:
+                rest = sorted({w for k in ring for w in self.tets[k]} - set(edge))
+                if len(rest) == 3:  # a closed ring of three: an interior edge
+                    out.append((list(ring), [(edge[0], *rest), (edge[1], *rest)]))
+        return out
+
+
+def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0,
+                   max_passes: int = 10) -> tuple[np.ndarray, int]:
+    """Raise the smallest dihedral angles by 2-3 and 3-2 flips; no node is moved, added or removed.
+
+    Every tetrahedron with a dihedral angle below ``threshold`` degrees tries the flips of its
+    faces and edges and takes the one that most raises the smallest angle of the tetrahedra
+    involved, if it raises it; a flip is valid when the new tetrahedra fill exactly the old ones
+    (equal total volume, none flat). Boundary faces are never flipped (they belong to one
+    tetrahedron). Returns the (M', 4) positively oriented tetrahedra and the number of flips.
+    """
+    tets = orient_positive(points, tets)
+    flips = 0
+    for _ in range(max_passes):
+        worst = dihedral_angles(points, tets).min(axis=1)
+        bad = np.flatnonzero(worst < threshold)
+        if len(bad) == 0:
+            break
+        near = np.flatnonzero(np.isin(tets, tets[bad]).any(axis=1))
+        local = _LocalMesh(tets, near)
+        done = 0
+        for i in bad[np.argsort(worst[bad])].tolist():
+            if local.tets.get(i) is None:
+                continue
+            before = worst[i]
+            best = None
+            for old, new in local.candidates(i):
+                new_arr = np.array(new, dtype=np.int64)
+                vol_old = np.abs(tet_volumes(points, np.array([local.tets[k] for k in old]))).sum()
+                vol_new = np.abs(tet_volumes(points, new_arr))
+                if vol_new.min() <= 1e-12 * vol_old or abs(vol_new.sum() - vol_old) > 1e-9 * vol_old:
+                    continue
+                old_min = dihedral_angles(points, np.array([local.tets[k] for k in old])).min()
+                new_min = dihedral_angles(points, new_arr).min()
+                if new_min > max(old_min, before) and (best is None or new_min > best[0]):
+                    best = (new_min, old, new)
+            if best is not None:
+                local.replace(best[1], best[2])
+                done += 1
+        if done == 0:
+            break
+        flips += done
+        keep = np.ones(len(tets), dtype=bool)
+        removed = [i for i, t in local.tets.items() if t is None and i < len(tets)]
+        keep[removed] = False
+        added = [t for i, t in local.tets.items() if t is not None and i >= len(tets)]
+        tets = orient_positive(points, np.concatenate([tets[keep], np.array(added, dtype=np.int64).reshape(-1, 4)]))
+    return tets, flips
+
+
+def boundary_faces(tets: np.ndarray) -> np.ndarray:
+    """(F, 3) the faces that belong to one tetrahedron only, outward for positive tetrahedra."""
+    faces = tets[:, _FACES].reshape(-1, 3)
+    key = np.sort(faces, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return faces[counts[inverse.reshape(-1)] == 1]
+
+
+def face_tags(faces: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray, where: str) -> np.ndarray:
+    """(F,) the surface tag of each face, looked up among the (T, 3) surface triangles.
+
+    Raises GeometryError unless the faces are exactly the triangles (a conforming boundary)."""
+    key_f = np.sort(faces, axis=1)
+    key_t = np.sort(triangles, axis=1)
+    both = np.concatenate([key_t, key_f])
+    _, inverse = np.unique(both, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    lookup = np.full(inverse.max() + 1, -1, dtype=np.int64)
+    lookup[inverse[: len(key_t)]] = np.arange(len(key_t))
+    hit = lookup[inverse[len(key_t):]]
+    if len(faces) != len(triangles) or np.any(hit < 0):
+        raise GeometryError(f"{where}: the mesh boundary ({len(faces)} faces, {int(np.sum(hit < 0))} not on the "
+                            f"surface) does not match the {len(triangles)} surface triangles")
+    return triangle_surface[hit].astype(np.int32)
+
+
+def _source_arrays(source) -> tuple[str, dict[str, np.ndarray]]:
+    """The node cloud and container arrays of a Packing, an ``.npz`` path, or such a dict."""
+    if isinstance(source, dict):
+        return "packing", source
+    if isinstance(source, str | Path):
+        path = Path(source)
+        if path.suffix.lower() != ".npz":
+            raise InputError(f"{path}: tetra reads a packing .npz file (written by packmesh pack -o X.npz)")
+        if not path.is_file():
+            raise InputError(f"{path}: no such file")
+        try:
+            return str(path), export.read_npz(path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise InputError(f"{path}: not a readable packing file ({exc})") from exc
+    arrays = source.cloud()
+    arrays.update(source.container_arrays())
+    return str(source.container.source), arrays
+
+
+def check_nodes(points: np.ndarray, kind: np.ndarray, triangles: np.ndarray, where: str) -> None:
+    """Raise InputError for what would make the mesh wrong: no surface triangulation of the
+    boundary nodes, boundary nodes off it, or duplicate points."""
+    if len(triangles) == 0:
+        raise InputError(f"{where}: tetra needs a CAD container (.geo, .step, .brep, .iges), whose boundary nodes "
+                         "carry their surface triangulation; this packing's wall was sampled from an STL or .msh "
+                         "surface")
+    on_surface = np.zeros(len(points), dtype=bool)
+    on_surface[triangles.ravel()] = True
+    if np.any(on_surface != (kind == 1)):
+        bad = int(np.count_nonzero(on_surface != (kind == 1)))
+        raise InputError(f"{where}: {bad} nodes disagree between kind and the boundary triangles")
+    diag = float(np.linalg.norm(points.max(0) - points.min(0)))
+    pairs = cKDTree(points).query_pairs(_DUPLICATE_TOL * diag, output_type="ndarray")
+    if len(pairs):
+        i, j = pairs[0]
+        raise InputError(f"{where}: {len(pairs)} pairs of duplicate nodes (e.g. {i} and {j} at "
+                         f"{points[i].tolist()}); a mesh cannot use both")
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if np.any(counts != 2):
+        raise InputError(f"{where}: the boundary triangles are not a closed manifold surface "
+                         f"({int(np.count_nonzero(counts != 2))} edges not shared by exactly two)")
+
+
+def _volume_group(groups: np.ndarray, names: np.ndarray) -> tuple[int, str]:
+    """The physical volume of the tetrahedra: the packing's one physical volume if it has
+    exactly one, else a new group 'container' (the npz does not say which tet is in which)."""
+    vols = [(int(t), str(n)) for (d, t), n in zip(groups, names) if d == 3]
+    if len(vols) == 1:
+        return vols[0]
+    return max([t for t, _ in vols], default=0) + 1, "container"
+
+
+def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), optimize: bool = True) -> TetMesh:
+    """Tetrahedralise a packing on exactly its nodes; the report holds volume and quality.
+
+    ``source``: a :class:`~packmesh.pipeline.Packing`, a packing ``.npz`` path, or the dict of its
+    arrays. ``algorithms`` are gmsh 3D algorithms tried in turn until one adds no node.
+    Raises InputError for packings without a surface triangulation (STL / .msh walls).
+    """
+    where, a = _source_arrays(source)
+    t0 = time.perf_counter()
+    points = np.asarray(a["points"], dtype=np.float64)
+    kind = np.asarray(a["kind"], dtype=np.int8)
+    triangles = np.asarray(a.get("boundary_triangles", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    tri_surface = np.asarray(a.get("boundary_triangle_surface", np.zeros(0)), dtype=np.int32)
+    check_nodes(points, kind, triangles, where)
+    interior = np.flatnonzero(kind == 0)
+    failures = []
+    for algorithm in algorithms:
+        try:
+            with gmsh_adapter.session():
+                vm = gmsh_adapter.mesh_on_nodes(points, triangles, tri_surface, interior, algorithm)
+                raw = vm.tets
+                if optimize:
+                    vm = gmsh_adapter.optimize_current(points)
+            break
+        except GeometryError as exc:
+            failures.append(f"{algorithm}: {exc}")
+    else:
+        raise GeometryError(f"{where}: no tetrahedral mesh on exactly the packing's nodes ({'; '.join(failures)})")
+    optimised = quality(points, orient_positive(points, vm.tets)) if optimize else None
+    tets, flips = repair_slivers(points, vm.tets, REPAIR_ANGLE) if optimize else (orient_positive(points, vm.tets), 0)
+    faces = boundary_faces(tets)
+    face_surface = face_tags(faces, triangles, tri_surface, where)
+    sp = {int(s): int(p) for s, p in np.asarray(a.get("surface_physical", np.zeros((0, 2)))).reshape(-1, 2)}
+    face_physical = np.array([sp.get(int(s), -1) for s in face_surface], dtype=np.int32)
+    groups = np.asarray(a.get("physical_groups", np.zeros((0, 2)))).reshape(-1, 2)
+    names = np.asarray(a.get("physical_names", np.zeros(0, np.str_)))
+    vol_tag, vol_name = _volume_group(groups, names)
+    physical_names = {(int(d), int(t)): str(n) or f"physical{t}" for (d, t), n in zip(groups, names) if d == 2}
+    physical_names[(3, vol_tag)] = vol_name
+    volume = float(tet_volumes(points, tets).sum())
+    container_volume = float(np.asarray(a.get("container_volume", [np.nan])).reshape(-1)[0])
+    used = np.unique(tets)
+    final = quality(points, tets)
+    worst = dihedral_angles(points, tets).min(axis=1)
+    report = {
+        "source": where,
+        "n_nodes": int(len(points)),
+        "n_nodes_used": int(len(used)),
+        "n_internal": int(len(interior)),
+        "n_boundary": int(len(points) - len(interior)),
+        "n_boundary_faces": int(len(faces)),
+        "algorithm": algorithm,
+        "fallbacks": failures,
+        "volume": volume,
+        "container_volume": container_volume,
+        "volume_error": volume / container_volume - 1.0,
+        "before_optimisation": quality(points, orient_positive(points, raw)),
+        "after_gmsh_optimiser": optimised,
+        "sliver_repair": ("gmsh tetrahedron optimiser, then 2-3/3-2 flips of tetrahedra below "
+                          f"{REPAIR_ANGLE:g} deg; no node moved, added or removed") if optimize else "none",
+        "flips": flips,
+        **final,
+        "n_below_10deg_boundary_only": int(np.count_nonzero((worst < 10.0) & np.all(kind[tets] == 1, axis=1))),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    if len(used) != len(points):
+        raise GeometryError(f"{where}: {len(points) - len(used)} nodes are in no tetrahedron")
+    return TetMesh(points, kind, tets, faces, face_surface, face_physical, physical_names, vol_tag, report)
+
+
+def tetrahedralize(source, **kwargs) -> meshio.Mesh:
+    """A packing's tetrahedral mesh as a ``meshio.Mesh`` (see :func:`mesh_packing`)."""
+    return mesh_packing(source, **kwargs).to_meshio()
+
+
+def to_skfem(source):
+    """A ``skfem.MeshTet`` of a packing (Packing, ``.npz`` path, TetMesh), with named boundaries.
+
+    Every physical surface is a boundary under its name, and every surface entity under
+    ``surface<tag>``, so ``mesh.boundaries["top"]`` gives the facets for a boundary condition.
+    """
+    import skfem
+
+    tm = source if isinstance(source, TetMesh) else mesh_packing(source)
+    mesh = skfem.MeshTet(np.ascontiguousarray(tm.points.T), np.ascontiguousarray(tm.tets.T))
+    facets = mesh.facets.T  # (nf, 3) sorted node triples
+    key = np.sort(tm.faces, axis=1)
+    both = np.concatenate([np.sort(facets, axis=1), key])
+    _, inverse = np.unique(both, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    lookup = np.full(inverse.max() + 1, -1, dtype=np.int64)
+    lookup[inverse[: len(facets)]] = np.arange(len(facets))
+    facet_of_face = lookup[inverse[len(facets):]]
+    boundaries = {f"surface{s}": facet_of_face[tm.face_surface == s] for s in np.unique(tm.face_surface)}
+    for (dim, tag), name in tm.physical_names.items():
+        if dim == 2:
+            boundaries[name] = facet_of_face[tm.face_physical == tag]
+    return mesh.with_boundaries(boundaries)
