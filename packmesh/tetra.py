@@ -26,7 +26,9 @@ from .errors import GeometryError, InputError, OutputError
 SLIVER_ANGLES = (5.0, 10.0)
 # Flips are tried on every tetrahedron with a dihedral angle below this (degrees); a margin over
 # the 10 degrees asked for, since a flip is taken only if it raises the smallest angle involved.
-REPAIR_ANGLE = 15.0
+REPAIR_ANGLE = 12.0
+# Largest ring of tetrahedra around an edge that edge removal tries to replace.
+_MAX_RING = 7
 # Points closer than this fraction of the bounding-box diagonal count as duplicates.
 _DUPLICATE_TOL = 1e-9
 # Radius-ratio histogram bins.
@@ -163,7 +165,8 @@ def radius_ratio(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
            * np.cross(d, a) + np.einsum("ij,ij->i", d, d)[:, None] * np.cross(a, b))
     with np.errstate(divide="ignore", invalid="ignore"):
         r_circ = np.linalg.norm(num, axis=1) / (2.0 * six_v)
-        return np.nan_to_num(3.0 * r_in / r_circ, nan=0.0, posinf=0.0)
+        # clipped: a near-regular tetrahedron may round to just above 1
+        return np.clip(np.nan_to_num(3.0 * r_in / r_circ, nan=0.0, posinf=0.0), 0.0, 1.0)
 
 
 def quality(points: np.ndarray, tets: np.ndarray) -> dict:
@@ -181,6 +184,29 @@ def quality(points: np.ndarray, tets: np.ndarray) -> dict:
         "radius_ratio_quartiles": [float(q) for q in np.quantile(rho, [0.25, 0.5, 0.75])],
         "radius_ratio_histogram": {"edges": [round(float(e), 2) for e in _RATIO_BINS], "counts": hist.tolist()},
     }
+
+
+def _ring_cycle(pairs: list[tuple[int, ...]]) -> list[int] | None:
+    """The vertices around an edge in cyclic order, from the (other two vertices) of each
+    tetrahedron on it; None unless they close into one cycle (an interior edge)."""
+    if len(pairs) < 3:
+        return None
+    nxt: dict[int, list[int]] = {}
+    for a, b in pairs:
+        nxt.setdefault(a, []).append(b)
+        nxt.setdefault(b, []).append(a)
+    if len(nxt) != len(pairs) or any(len(v) != 2 for v in nxt.values()):
+        return None
+    start = pairs[0][0]
+    cycle, prev = [start], None
+    while True:
+        a, b = nxt[cycle[-1]]
+        step = b if a == prev else a
+        if step == start:
+            break
+        prev = cycle[-1]
+        cycle.append(step)
+    return cycle if len(cycle) == len(pairs) else None
 
 
 class _LocalMesh:
@@ -226,8 +252,8 @@ class _LocalMesh:
         return ids
 
     def candidates(self, i: int) -> list[tuple[list[int], list[tuple[int, ...]]]]:
-        """The 2-3 flips over the four faces and the 3-2 flips of the six edges of tet ``i``:
-        (tets removed, tets added), before any validity check."""
+        """The 2-3 flips over the four faces and the edge removals (3-2, 4-4, 5-6, ...) of the six
+        edges of tet ``i``: (tets removed, tets added), before any validity check."""
         t = self.tets[i]
         out = []
         for a, b, c in _FACES:
@@ -241,23 +267,30 @@ class _LocalMesh:
                 out.append(([i, j], [(p, q, d, e), (q, r, d, e), (r, p, d, e)]))
         for u, v, _, _ in _EDGES:
             edge = tuple(sorted((t[u], t[v])))
-            ring = self.edges[edge]
-            if len(ring) == 3:
-                rest = sorted({w for k in ring for w in self.tets[k]} - set(edge))
-                if len(rest) == 3:  # a closed ring of three: an interior edge
-                    out.append((list(ring), [(edge[0], *rest), (edge[1], *rest)]))
+            ring = list(self.edges[edge])
+            cycle = _ring_cycle([tuple(w for w in self.tets[k] if w not in edge) for k in ring])
+            if cycle is None or len(cycle) > _MAX_RING:
+                continue
+            # edge removal: the ring polygon triangulated as a fan from each of its vertices
+            k = len(cycle)
+            for apex in range(k if k > 3 else 1):
+                tris = [(cycle[apex], cycle[(apex + m) % k], cycle[(apex + m + 1) % k]) for m in range(1, k - 1)]
+                out.append((ring, [(end, *tri) for tri in tris for end in edge]))
         return out
 
 
 def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0,
                    max_passes: int = 10) -> tuple[np.ndarray, int]:
-    """Raise the smallest dihedral angles by 2-3 and 3-2 flips; no node is moved, added or removed.
+    """Raise the smallest dihedral angles by flips; no node is moved, added or removed.
 
-    Every tetrahedron with a dihedral angle below ``threshold`` degrees tries the flips of its
-    faces and edges and takes the one that most raises the smallest angle of the tetrahedra
-    involved, if it raises it; a flip is valid when the new tetrahedra fill exactly the old ones
-    (equal total volume, none flat). Boundary faces are never flipped (they belong to one
-    tetrahedron). Returns the (M', 4) positively oriented tetrahedra and the number of flips.
+    Every tetrahedron with a dihedral angle below ``threshold`` degrees tries the 2-3 flips of
+    its faces and the edge removals of its edges (3-2, 4-4, 5-6 ...: the ring of tetrahedra
+    around the edge replaced by two per triangle of a fan triangulation of the ring) and takes
+    the one that most raises the smallest angle of the tetrahedra involved, if it raises it. A
+    flip is valid when the new tetrahedra fill exactly the old ones (equal total volume, none
+    flat). Boundary faces are never flipped (they belong to one tetrahedron) and edge removal
+    needs a closed ring (an interior edge). Returns the (M', 4) positively oriented tetrahedra
+    and the number of flips.
     """
     tets = orient_positive(points, tets)
     flips = 0
@@ -435,7 +468,7 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
         "volume_error": volume / container_volume - 1.0,
         "before_optimisation": quality(points, orient_positive(points, raw)),
         "after_gmsh_optimiser": optimised,
-        "sliver_repair": ("gmsh tetrahedron optimiser, then 2-3/3-2 flips of tetrahedra below "
+        "sliver_repair": ("gmsh tetrahedron optimiser, then 2-3 flips and edge removals on tetrahedra below "
                           f"{REPAIR_ANGLE:g} deg; no node moved, added or removed") if optimize else "none",
         "flips": flips,
         **final,

@@ -1,0 +1,281 @@
+"""Tetrahedral meshes on packings: node set, containment, volume, boundary, quality, FEM error."""
+
+import json
+import runpy
+import time
+from pathlib import Path
+
+import gmsh
+import meshio
+import numpy as np
+import pytest
+from conftest import BRACKET_VOLUME, inside_bracket, inside_cube
+
+import packmesh
+from packmesh import cli, tetra
+from packmesh.errors import GeometryError, InputError
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+@pytest.fixture(scope="module")
+def fem_vs_gmsh():
+    return runpy.run_path(str(EXAMPLES / "fem_vs_gmsh.py"))
+
+
+@pytest.fixture(scope="module")
+def cube(geometries):
+    packing = packmesh.pack(geometries / "cube.geo", n=300, seed=0)
+    return packing, packmesh.mesh_packing(packing)
+
+
+@pytest.fixture(scope="module")
+def bracket(geometries):
+    packing = packmesh.pack(geometries / "bracket.geo", n=500, seed=0)
+    return packing, packmesh.mesh_packing(packing)
+
+
+@pytest.fixture(scope="module")
+def cube_npz(cube, tmp_path_factory):
+    path = tmp_path_factory.mktemp("tetra") / "cube.npz"
+    cube[0].write(path)
+    return path
+
+
+@pytest.mark.parametrize("case", ["cube", "bracket"])
+def test_nodes_are_exactly_the_packing(case, request):
+    packing, mesh = request.getfixturevalue(case)
+    cloud = packing.cloud()
+    assert np.array_equal(mesh.points, cloud["points"])
+    assert np.array_equal(np.unique(mesh.tets), np.arange(len(cloud["points"])))
+
+
+# The bracket's hole is facetted by chords: allow for their sagitta (spacing^2 / 8 R, about 1e-3).
+@pytest.mark.parametrize("case, inside, volume, tol",
+                         [("cube", inside_cube, 1.0, 0.0), ("bracket", inside_bracket, BRACKET_VOLUME, -2e-3)])
+def test_inside_and_volume(case, inside, volume, tol, request):
+    _, mesh = request.getfixturevalue(case)
+    v = tetra.tet_volumes(mesh.points, mesh.tets)
+    assert v.min() > 0
+    # every tetrahedron's centroid and face centroids inside: none bridges the hole or the L's re-entrant corner
+    c = mesh.points[mesh.tets]
+    probes = np.concatenate([c.mean(1)] + [c[:, list(f)].mean(1) for f in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))])
+    interior_faces = probes[len(c):][~np.isin(np.arange(4 * len(c)), _boundary_face_rows(mesh))]
+    assert inside(c.mean(1), tol).all()
+    assert inside(interior_faces, tol).all()
+    assert abs(v.sum() / volume - 1.0) < 0.005
+    assert abs(mesh.report["volume_error"]) < 0.005
+
+
+def _boundary_face_rows(mesh):
+    """Rows (face k of tet i -> k * M + i) of the probe array that are boundary faces."""
+    faces = np.concatenate([mesh.tets[:, list(f)] for f in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))])
+    key = np.sort(faces, axis=1)
+    bnd = {tuple(f) for f in np.sort(mesh.faces, axis=1).tolist()}
+    return np.flatnonzero([tuple(k) in bnd for k in key.tolist()])
+
+
+def test_cube_boundary_on_faces_with_physical_tags(cube):
+    packing, mesh = cube
+    p = mesh.points[mesh.faces]  # (F, 3, 3)
+    on_plane = np.zeros(len(p), dtype=bool)
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            on_plane |= np.all(np.abs(p[:, :, axis] - side) < 1e-12, axis=1)
+    assert on_plane.all()
+    assert np.all(mesh.kind[mesh.faces] == 1)
+    names = {tag: name for (dim, tag), name in mesh.physical_names.items() if dim == 2}
+    z = p[:, :, 2]
+    assert {names[t] for t in mesh.face_physical[np.all(z < 1e-12, axis=1)]} == {"bottom"}
+    assert {names[t] for t in mesh.face_physical[np.all(z > 1 - 1e-12, axis=1)]} == {"top"}
+    # the faces are exactly the boundary nodes' surface triangles
+    tri = packing.container_arrays()["boundary_triangles"]
+    assert {tuple(t) for t in np.sort(tri, 1).tolist()} == {tuple(t) for t in np.sort(mesh.faces, 1).tolist()}
+
+
+def test_bracket_boundary_on_surface(bracket):
+    _, mesh = bracket
+    p = mesh.points[mesh.faces].mean(1)
+    x, y, z = p.T
+    # face centroids lie on a plane of the bracket or on the hole's facetted cylinder
+    planes = (np.isclose(x, 0) | np.isclose(x, 1) | np.isclose(x, 0.25) | np.isclose(y, 0) | np.isclose(y, 0.6)
+              | np.isclose(z, 0) | np.isclose(z, 0.25) | np.isclose(z, 0.8))
+    hole = np.abs(np.hypot(x - 0.65, y - 0.3) - 0.12) < 0.005
+    assert (planes | hole).all()
+
+
+@pytest.mark.parametrize("case", ["cube", "bracket"])
+def test_dihedral_bound_and_report(case, request):
+    _, mesh = request.getfixturevalue(case)
+    worst = tetra.dihedral_angles(mesh.points, mesh.tets).min()
+    rep = mesh.report
+    assert worst >= 10.0
+    assert rep["min_dihedral"] == pytest.approx(worst)
+    assert rep["n_below_10deg"] == 0
+    assert rep["before_optimisation"]["min_dihedral"] < rep["min_dihedral"]
+    assert sum(rep["radius_ratio_histogram"]["counts"]) == rep["n_tetrahedra"]
+
+
+def test_quality_of_known_tetrahedra():
+    regular = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+    q = tetra.quality(regular, np.array([[0, 1, 2, 3]]))
+    assert q["min_dihedral"] == pytest.approx(np.degrees(np.arccos(1 / 3)))
+    assert q["radius_ratio_min"] == pytest.approx(1.0)
+    flat = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1e-3]], dtype=float)
+    q = tetra.quality(flat, np.array([[0, 1, 2, 3]]))
+    assert q["n_below_5deg"] == 1 and q["radius_ratio_min"] < 0.05
+
+
+def test_flips_raise_min_angle_and_keep_nodes(cube):
+    raw = packmesh.mesh_packing(cube[0], optimize=False)
+    tets, flips = tetra.repair_slivers(raw.points, raw.tets, 10.0)
+    assert flips > 0
+    assert np.array_equal(np.unique(tets), np.arange(len(raw.points)))
+    assert tetra.tet_volumes(raw.points, tets).sum() == pytest.approx(1.0, rel=1e-12)
+    assert tetra.dihedral_angles(raw.points, tets).min() > raw.report["min_dihedral"]
+
+
+def test_writers_keep_tags(cube, tmp_path):
+    _, mesh = cube
+    for suffix in (".msh", ".vtu", ".xdmf"):
+        mesh.write(tmp_path / f"m{suffix}")
+        back = meshio.read(tmp_path / f"m{suffix}")
+        assert len(back.points) == len(mesh.points)
+        tris = [i for i, c in enumerate(back.cells) if c.type == "triangle"]
+        phys = np.concatenate([back.cell_data["gmsh:physical"][i] for i in tris])
+        assert sorted(np.unique(phys)) == sorted(np.unique(mesh.face_physical))
+        assert sum(len(back.cells[i].data) for i in tris) == len(mesh.faces)
+    gmsh.initialize(readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(str(tmp_path / "m.msh"))
+        groups = {gmsh.model.getPhysicalName(d, t): (d, t) for d, t in gmsh.model.getPhysicalGroups()}
+        assert set(groups) == {"bottom", "top", "sides", "cube"}
+        bottom = gmsh.model.getEntitiesForPhysicalGroup(*groups["bottom"])
+        assert list(bottom) == [5]
+    finally:
+        gmsh.finalize()
+
+
+def test_to_skfem_boundaries(cube):
+    _, mesh = cube
+    m = packmesh.to_skfem(mesh)
+    assert m.nvertices == len(mesh.points) and m.nelements == len(mesh.tets)
+    named = np.concatenate([m.boundaries[k] for k in ("bottom", "top", "sides")])
+    assert np.array_equal(np.sort(named), np.sort(m.boundary_facets()))
+    assert np.allclose(m.p[2, m.facets[:, m.boundaries["top"]]], 1.0)
+
+
+def test_poisson_error_bounded_and_decreasing(fem_vs_gmsh, geometries, cube):
+    coarse = packmesh.mesh_packing(packmesh.pack(geometries / "cube.geo", n=60, seed=0))
+    errors = [fem_vs_gmsh["poisson_errors"](packmesh.to_skfem(m)) for m in (coarse, cube[1])]
+    (l2_c, h1_c), (l2_f, h1_f) = errors
+    assert l2_f < 0.05 and h1_f < 0.8
+    assert l2_f < 0.7 * l2_c and h1_f < h1_c
+
+
+def test_stl_packing_refused_clearly(bracket_stl):
+    packing = packmesh.pack(bracket_stl, n=100, seed=0)
+    with pytest.raises(InputError, match="needs a CAD container"):
+        packmesh.mesh_packing(packing)
+
+
+def test_duplicate_nodes_refused(cube):
+    cloud = cube[0].cloud()
+    cloud.update(cube[0].container_arrays())
+    cloud["points"] = cloud["points"].copy()
+    cloud["points"][0] = cloud["points"][1]
+    with pytest.raises(InputError, match="duplicate nodes"):
+        packmesh.mesh_packing(cloud)
+
+
+def _grid_cube(k: int, jitter: float) -> dict:
+    """Boundary nodes on a k x k grid on every face of the unit cube (four co-circular points per
+    square), split into triangles; interior lattice nodes moved by up to ``jitter`` spacings."""
+    g = np.linspace(0, 1, k)
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    idx = np.arange(k**3).reshape(k, k, k)
+    on_wall = np.any((p == 0) | (p == 1), axis=1)
+    tris, tags = [], []
+    for axis in range(3):
+        for side, tag in ((0, 1 + 2 * axis), (k - 1, 2 + 2 * axis)):
+            f = np.take(idx, side, axis=axis)
+            a, b, c, d = f[:-1, :-1], f[1:, :-1], f[1:, 1:], f[:-1, 1:]
+            t = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+            tris.append(t)
+            tags.append(np.full(len(t), tag))
+    order = np.concatenate([np.flatnonzero(~on_wall), np.flatnonzero(on_wall)])
+    new = np.empty_like(order)
+    new[order] = np.arange(len(order))
+    p = p[order]
+    inner = ~on_wall[order]
+    p[inner] += np.random.default_rng(0).uniform(-jitter, jitter, (int(inner.sum()), 3)) / (k - 1)
+    return {"points": p, "kind": on_wall[order].astype(np.int8), "boundary_triangles": new[np.concatenate(tris)],
+            "boundary_triangle_surface": np.concatenate(tags).astype(np.int32), "container_volume": np.array([1.0])}
+
+
+@pytest.mark.parametrize("k, jitter", [(5, 0.0), (9, 0.0), (9, 0.25)])
+def test_grid_boundary_fast_and_never_wrong(k, jitter):
+    """Co-planar grids of boundary nodes and co-spherical lattices: either a valid mesh on exactly
+    the nodes or a clear GeometryError, quickly."""
+    cloud = _grid_cube(k, jitter)
+    t0 = time.perf_counter()
+    try:
+        mesh = packmesh.mesh_packing(cloud)
+    except GeometryError as exc:
+        assert "nodes of its own" in str(exc)
+    else:
+        assert np.array_equal(np.unique(mesh.tets), np.arange(len(cloud["points"])))
+        assert tetra.tet_volumes(mesh.points, mesh.tets).min() > 0
+        assert abs(mesh.report["volume_error"]) < 1e-12
+    assert time.perf_counter() - t0 < 10.0
+
+
+def test_cli_tetra(cube_npz, tmp_path, capsys):
+    out, rep = tmp_path / "m.vtu", tmp_path / "r.json"
+    assert cli.main(["tetra", str(cube_npz), "-o", str(out), "--report", str(rep)]) == 0
+    report = json.loads(rep.read_text())
+    assert report["n_nodes_used"] == report["n_nodes"] == len(meshio.read(out).points)
+    assert "min / mean dihedral" in capsys.readouterr().out
+    bad = tmp_path / "m.stl"
+    assert cli.main(["tetra", str(cube_npz), "-o", str(bad)]) == 1
+    assert not bad.exists()
+    assert "unknown mesh format" in capsys.readouterr().err
+    assert cli.main(["tetra", str(tmp_path / "missing.npz"), "-o", str(out)]) == 1
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_cli_pack_tet(geometries, tmp_path):
+    out = tmp_path / "cube.msh"
+    assert cli.main(["pack", str(geometries / "cube.geo"), "-n", "40", "--quiet", "--tet", str(out)]) == 0
+    back = meshio.read(out)
+    assert len(back.cells_dict["tetra"]) > 0
+
+
+def test_fem_vs_gmsh_example(fem_vs_gmsh):
+    rows = fem_vs_gmsh["main"](["--geometry", "cube", "--n", "60", "200"])
+    ours = [r for r in rows if r["mesher"] == "packmesh"]
+    theirs = [r for r in rows if r["mesher"] == "gmsh"]
+    assert len(ours) == len(theirs) == 2
+    for a, b in zip(ours, theirs):
+        assert abs(b["nodes"] / a["nodes"] - 1) < 0.1
+        assert a["min_dihedral"] >= 10.0
+    assert ours[1]["l2"] < ours[0]["l2"] and ours[1]["l2_rate"] > 1.0
+
+
+def test_skfem_poisson_example(tmp_path):
+    result = runpy.run_path(str(EXAMPLES / "skfem_poisson.py"))["main"](["--n", "100", "--out", str(tmp_path)])
+    assert result["max_nodal_error"] < 0.02  # exact u = z - z^2 / 2, u_max = 0.5
+    assert abs(result["u_max"] - 0.5) < 0.02
+    assert Path(result["output"]).is_file()
+
+
+def test_skfem_elasticity_example(tmp_path):
+    args = ["--geometry", "bracket", "--n", "200", "--out", str(tmp_path)]
+    result = runpy.run_path(str(EXAMPLES / "skfem_elasticity.py"))["main"](args)
+    assert result["clamped_facets"] > 0
+    # sags under its own weight: downwards, of the order rho g H^2 / E
+    assert result["min_uz_m"] < 0 and result["max_uz_m"] <= 1e-12
+    assert 1e-8 < result["max_displacement_m"] < 1e-5
+    back = meshio.read(result["output"])
+    assert back.point_data["displacement"].shape == (len(back.points), 3)
