@@ -1,7 +1,7 @@
 """packmesh's tetrahedral meshes against gmsh's own 3D meshes at the same node count: quality,
 time, and the error of a scikit-fem P1 Poisson solve with a manufactured solution.
 
-    python examples/fem_vs_gmsh.py                       # cube and bracket, n = 400, 1600, 6400
+    python examples/fem_vs_gmsh.py                       # cube and bracket, n = 300, 1200, 4800
     python examples/fem_vs_gmsh.py --n 100 300 --geometry cube
 
 u = sin(pi x) sin(pi y) sin(pi z), f = 3 pi^2 u, Dirichlet data u on the whole boundary. The
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -121,7 +122,7 @@ def table(rows: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--geometry", nargs="+", default=["cube", "bracket"], help="bundled geometry names")
-    parser.add_argument("--n", type=int, nargs="+", default=[400, 1600, 6400], help="internal spheres per run")
+    parser.add_argument("--n", type=int, nargs="+", default=[300, 1200, 4800], help="internal spheres per run")
     parser.add_argument("--overlap", type=float, default=0.5, help="boundary sphere overlap rate")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the rows here")
@@ -142,6 +143,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             ours.append(row)
             vm, gmsh_seconds = gmsh_at_count(path, row["nodes"])
             theirs.append(_row(name, "gmsh", vm.nodes, vm.tets, gmsh_seconds))
+            print(f"{name} n = {n}: packing {t1 - t0:.1f} s, {row['nodes']} nodes", file=sys.stderr, flush=True)
         rates(ours)
         rates(theirs)
         rows += [r for pair in zip(ours, theirs) for r in pair]

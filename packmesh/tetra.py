@@ -251,6 +251,18 @@ class _LocalMesh:
             self.next_id += 1
         return ids
 
+    def undo(self, old: list[int], old_tets: list[tuple[int, ...]], new: list[int]) -> None:
+        """Take back :meth:`replace`; the ids it handed out are handed out again next time."""
+        for i in new:
+            faces, edges = self._keys(self.tets.pop(i))
+            for f in faces:
+                self.faces[f].discard(i)
+            for e in edges:
+                self.edges[e].discard(i)
+        for i, t in zip(old, old_tets):
+            self._add(i, t)
+        self.next_id = min(new) if new else self.next_id
+
     def candidates(self, i: int) -> list[tuple[list[int], list[tuple[int, ...]]]]:
         """The 2-3 flips over the four faces and the edge removals (3-2, 4-4, 5-6, ...) of the six
         edges of tet ``i``: (tets removed, tets added), before any validity check."""
@@ -275,18 +287,71 @@ class _LocalMesh:
             k = len(cycle)
             for apex in range(k if k > 3 else 1):
                 tris = [(cycle[apex], cycle[(apex + m) % k], cycle[(apex + m + 1) % k]) for m in range(1, k - 1)]
-                out.append((ring, [(end, *tri) for tri in tris for end in edge]))
+                # (a, t) and (b, t reversed): one orientation for all when the removal is valid
+                out.append((ring, [tet for p, q, r in tris for tet in ((edge[0], p, q, r), (edge[1], p, r, q))]))
         return out
 
 
+def _valid_flip(points: np.ndarray, old: np.ndarray, new: np.ndarray) -> bool:
+    """Whether the (k, 4) tetrahedra ``new`` fill exactly the ``old`` ones: all of one orientation
+    (as :meth:`_LocalMesh.candidates` builds them when the flip is possible), none flat, and the
+    same total volume."""
+    vol_old = np.abs(tet_volumes(points, old)).sum()
+    vol_new = tet_volumes(points, new) * np.sign(tet_volumes(points, new[:1]))
+    return bool(vol_new.min() > 1e-12 * vol_old and abs(vol_new.sum() - vol_old) <= 1e-9 * vol_old)
+
+
+def _worst_angle(points: np.ndarray, tets: list[tuple[int, ...]]) -> float:
+    return float(dihedral_angles(points, np.array(tets, dtype=np.int64)).min())
+
+
+def _best_flip(local: _LocalMesh, points: np.ndarray, i: int, floor: float):
+    """(smallest angle after, [(old ids, new tets)]) of the flip of tet ``i`` that most raises
+    the smallest angle of the tetrahedra it touches above ``floor``, or None."""
+    best = None
+    for old, new in local.candidates(i):
+        old_tets = [local.tets[k] for k in old]
+        if not _valid_flip(points, np.array(old_tets), np.array(new)):
+            continue
+        new_min = _worst_angle(points, new)
+        if new_min > max(_worst_angle(points, old_tets), floor) and (best is None or new_min > best[0]):
+            best = (new_min, [(old, new)])
+    return best
+
+
+def _best_pair(local: _LocalMesh, points: np.ndarray, i: int, floor: float):
+    """Like :func:`_best_flip` for two flips in a row: any valid flip of tet ``i``, then the
+    best flip of one of the tetrahedra it made, judged on everything the two touch."""
+    best = None
+    for old, new in local.candidates(i):
+        old_tets = [local.tets[k] for k in old]
+        if not _valid_flip(points, np.array(old_tets), np.array(new)):
+            continue
+        made = local.replace(old, new)
+        for j in made:
+            for old2, new2 in local.candidates(j):
+                before2 = [local.tets[k] for k in old2]
+                if not _valid_flip(points, np.array(before2), np.array(new2)):
+                    continue
+                touched = old_tets + [local.tets[k] for k in old2 if k not in made]
+                result = [local.tets[k] for k in made if k not in old2] + list(new2)
+                result_min = _worst_angle(points, result)
+                if result_min > max(_worst_angle(points, touched), floor) and (best is None or result_min > best[0]):
+                    best = (result_min, [(old, new), (old2, new2)])
+        local.undo(old, old_tets, made)
+    return best
+
+
 def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0,
-                   max_passes: int = 10) -> tuple[np.ndarray, int]:
+                   pair_below: float = 10.0, max_passes: int = 10) -> tuple[np.ndarray, int]:
     """Raise the smallest dihedral angles by flips; no node is moved, added or removed.
 
     Every tetrahedron with a dihedral angle below ``threshold`` degrees tries the 2-3 flips of
     its faces and the edge removals of its edges (3-2, 4-4, 5-6 ...: the ring of tetrahedra
     around the edge replaced by two per triangle of a fan triangulation of the ring) and takes
-    the one that most raises the smallest angle of the tetrahedra involved, if it raises it. A
+    the one that most raises the smallest angle of the tetrahedra involved, if it raises it;
+    where no single flip does and the angle is below ``pair_below``, the best pair of flips (the
+    second on a tetrahedron the first made). A
     flip is valid when the new tetrahedra fill exactly the old ones (equal total volume, none
     flat). Boundary faces are never flipped (they belong to one tetrahedron) and edge removal
     needs a closed ring (an interior edge). Returns the (M', 4) positively oriented tetrahedra
@@ -305,21 +370,15 @@ def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0
         for i in bad[np.argsort(worst[bad])].tolist():
             if local.tets.get(i) is None:
                 continue
-            before = worst[i]
-            best = None
-            for old, new in local.candidates(i):
-                new_arr = np.array(new, dtype=np.int64)
-                vol_old = np.abs(tet_volumes(points, np.array([local.tets[k] for k in old]))).sum()
-                vol_new = np.abs(tet_volumes(points, new_arr))
-                if vol_new.min() <= 1e-12 * vol_old or abs(vol_new.sum() - vol_old) > 1e-9 * vol_old:
-                    continue
-                old_min = dihedral_angles(points, np.array([local.tets[k] for k in old])).min()
-                new_min = dihedral_angles(points, new_arr).min()
-                if new_min > max(old_min, before) and (best is None or new_min > best[0]):
-                    best = (new_min, old, new)
+            # a single flip if one helps, else, below ``pair_below``, a pair: one that may not help on
+            # its own opens another (ten times dearer, so kept for the real slivers)
+            best = _best_flip(local, points, i, worst[i])
+            if best is None and worst[i] < pair_below:
+                best = _best_pair(local, points, i, worst[i])
             if best is not None:
-                local.replace(best[1], best[2])
-                done += 1
+                for old, new in best[1]:
+                    local.replace(old, new)
+                    done += 1
         if done == 0:
             break
         flips += done

@@ -48,6 +48,11 @@ def test_nodes_are_exactly_the_packing(case, request):
     cloud = packing.cloud()
     assert np.array_equal(mesh.points, cloud["points"])
     assert np.array_equal(np.unique(mesh.tets), np.arange(len(cloud["points"])))
+    # a conforming mesh: every face in one tetrahedron (boundary) or two (interior), no tet twice
+    _, counts = np.unique(np.sort(mesh.tets[:, [0, 1, 2, 1, 2, 3, 0, 2, 3, 0, 1, 3]].reshape(-1, 3), 1), axis=0,
+                          return_counts=True)
+    assert counts.max() == 2
+    assert len(np.unique(np.sort(mesh.tets, 1), axis=0)) == len(mesh.tets)
 
 
 # The bracket's hole is facetted by chords: allow for their sagitta (spacing^2 / 8 R, about 1e-3).
