@@ -187,6 +187,7 @@ def _cmd_pack(args: argparse.Namespace) -> int:
         _check_json(args.report)
     if args.tet:
         tetra.check_mesh_path(args.tet)
+        tetra.check_tet_source(args.geometry)
     progress = None if args.quiet else Progress(sys.stderr)
     try:
         result = pipeline.pack(

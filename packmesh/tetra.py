@@ -38,6 +38,8 @@ _EDGES = ((0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2), 
 # Faces of a positively oriented tetrahedron, counter-clockwise seen from outside.
 _FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
 MESH_SUFFIXES = (".msh", ".vtu", ".xdmf")
+_NEEDS_CAD = ("tetra needs a CAD container (.geo, .step, .brep, .iges), whose boundary nodes carry their "
+              "surface triangulation")
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,12 @@ def check_mesh_path(path: str | Path) -> None:
     if Path(path).suffix.lower() not in MESH_SUFFIXES:
         raise OutputError(f"{path}: unknown mesh format '{Path(path).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
     export.check_folder(path)
+
+
+def check_tet_source(geometry_path: str | Path) -> None:
+    """Refuse, before any packing, a geometry whose packing could not be meshed (STL / .msh)."""
+    if Path(geometry_path).suffix.lower() in gmsh_adapter.DISCRETE_SUFFIXES:
+        raise InputError(f"{geometry_path}: {_NEEDS_CAD}")
 
 
 def _msh_ready(mesh: meshio.Mesh) -> meshio.Mesh:
@@ -439,9 +447,7 @@ def check_nodes(points: np.ndarray, kind: np.ndarray, triangles: np.ndarray, whe
     """Raise InputError for what would make the mesh wrong: no surface triangulation of the
     boundary nodes, boundary nodes off it, or duplicate points."""
     if len(triangles) == 0:
-        raise InputError(f"{where}: tetra needs a CAD container (.geo, .step, .brep, .iges), whose boundary nodes "
-                         "carry their surface triangulation; this packing's wall was sampled from an STL or .msh "
-                         "surface")
+        raise InputError(f"{where}: {_NEEDS_CAD}; this packing's wall was sampled from an STL or .msh surface")
     on_surface = np.zeros(len(points), dtype=bool)
     on_surface[triangles.ravel()] = True
     if np.any(on_surface != (kind == 1)):

@@ -185,6 +185,13 @@ def test_stl_packing_refused_clearly(bracket_stl):
         packmesh.mesh_packing(packing)
 
 
+def test_pack_tet_refuses_stl_before_packing(bracket_stl, tmp_path, capsys):
+    out = tmp_path / "b.vtu"
+    assert cli.main(["pack", str(bracket_stl), "-n", "50", "--quiet", "--tet", str(out)]) == 1
+    assert "needs a CAD container" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_duplicate_nodes_refused(cube):
     cloud = cube[0].cloud()
     cloud.update(cube[0].container_arrays())
