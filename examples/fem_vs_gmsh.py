@@ -1,7 +1,7 @@
 """packmesh's tetrahedral meshes against gmsh's own 3D meshes at the same node count: quality,
 time, and the error of a scikit-fem P1 Poisson solve with a manufactured solution.
 
-    python examples/fem_vs_gmsh.py                       # cube and bracket, n = 300, 1200, 4800
+    python examples/fem_vs_gmsh.py                       # cube and bracket, n = 300, 1200, 4800, overlap 0.3
     python examples/fem_vs_gmsh.py --n 100 300 --geometry cube
 
 u = sin(pi x) sin(pi y) sin(pi z), f = 3 pi^2 u, Dirichlet data u on the whole boundary. The
@@ -29,7 +29,7 @@ from packmesh import gmsh_adapter, tetra
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
 # Relative node-count mismatch accepted for the gmsh mesh, and the size iterations allowed.
 _COUNT_TOLERANCE = 0.05
-_SIZE_ITERATIONS = 4
+_SIZE_ITERATIONS = 6
 
 
 def exact(x: np.ndarray) -> np.ndarray:
@@ -83,19 +83,23 @@ def _row(geometry: str, mesher: str, points: np.ndarray, tets: np.ndarray, secon
 
 
 def gmsh_at_count(path: Path, nodes: int) -> tuple[gmsh_adapter.VolumeMesh, float]:
-    """gmsh's default 3D mesh of ``path`` with about ``nodes`` nodes; the seconds of the last run."""
+    """gmsh's default 3D mesh of ``path`` with the node count closest to ``nodes`` over a few
+    size corrections; and the seconds of that run."""
     volume = packmesh.load_geometry(path).volume
     size = (volume / nodes) ** (1.0 / 3.0) * 1.3  # a first guess; corrected below
+    best: tuple[float, gmsh_adapter.VolumeMesh, float] | None = None
     for _ in range(_SIZE_ITERATIONS):
         t0 = time.perf_counter()
         with gmsh_adapter.session():
             vm = gmsh_adapter.mesh_volume(path, size)
         seconds = time.perf_counter() - t0
         ratio = len(vm.nodes) / nodes
+        if best is None or abs(ratio - 1.0) < best[0]:
+            best = (abs(ratio - 1.0), vm, seconds)
         if abs(ratio - 1.0) < _COUNT_TOLERANCE:
             break
         size *= ratio ** (1.0 / 3.0)
-    return vm, seconds
+    return best[1], best[2]
 
 
 def rates(rows: list[dict]) -> None:
@@ -123,7 +127,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--geometry", nargs="+", default=["cube", "bracket"], help="bundled geometry names")
     parser.add_argument("--n", type=int, nargs="+", default=[300, 1200, 4800], help="internal spheres per run")
-    parser.add_argument("--overlap", type=float, default=0.5, help="boundary sphere overlap rate")
+    # 0.3 spaces the boundary nodes 1.4 radii apart, near the interior's 2: at the packing default
+    # 0.5 two thirds of the nodes are on the wall (see README, "Tetrahedral meshes")
+    parser.add_argument("--overlap", type=float, default=0.3, help="boundary sphere overlap rate (default 0.3)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the rows here")
     args = parser.parse_args(argv)

@@ -34,11 +34,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--geometry", default="civil_structure", help="bundled geometry name")
     parser.add_argument("--n", type=int, default=4000, help="internal spheres")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--overlap", type=float, default=0.3,
+                        help="boundary sphere overlap (default 0.3: boundary spacing near the interior's)")
     parser.add_argument("--out", type=Path, default=Path("out"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
-    packing = packmesh.pack(GEOMETRIES / f"{args.geometry}.geo", n=args.n, seed=args.seed)
+    packing = packmesh.pack(GEOMETRIES / f"{args.geometry}.geo", n=args.n, seed=args.seed, overlap=args.overlap)
     tet = packmesh.mesh_packing(packing)
     mesh = packmesh.to_skfem(tet)
     basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))

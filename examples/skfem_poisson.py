@@ -27,12 +27,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=2000, help="internal spheres")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--overlap", type=float, default=0.3,
+                        help="boundary sphere overlap (default 0.3: boundary spacing near the interior's)")
     parser.add_argument("--dirichlet", default="bottom", help="physical surface with u = 0")
     parser.add_argument("--out", type=Path, default=Path("out"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
-    packing = packmesh.pack(GEOMETRIES / "cube.geo", n=args.n, seed=args.seed)
+    packing = packmesh.pack(GEOMETRIES / "cube.geo", n=args.n, seed=args.seed, overlap=args.overlap)
     tet = packmesh.mesh_packing(packing)
     mesh = packmesh.to_skfem(tet)  # boundaries named after the physical surfaces
     basis = skfem.Basis(mesh, skfem.ElementTetP1())

@@ -265,7 +265,7 @@ def test_cli_pack_tet(geometries, tmp_path):
 
 
 def test_fem_vs_gmsh_example(fem_vs_gmsh):
-    rows = fem_vs_gmsh["main"](["--geometry", "cube", "--n", "60", "200"])
+    rows = fem_vs_gmsh["main"](["--geometry", "cube", "--n", "100", "300"])
     ours = [r for r in rows if r["mesher"] == "packmesh"]
     theirs = [r for r in rows if r["mesher"] == "gmsh"]
     assert len(ours) == len(theirs) == 2
