@@ -533,8 +533,9 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
         "volume_error": volume / container_volume - 1.0,
         "before_optimisation": quality(points, orient_positive(points, raw)),
         "after_gmsh_optimiser": optimised,
-        "sliver_repair": ("gmsh tetrahedron optimiser, then 2-3 flips and edge removals on tetrahedra below "
-                          f"{REPAIR_ANGLE:g} deg; no node moved, added or removed") if optimize else "none",
+        "sliver_repair": ("gmsh tetrahedron optimiser, then 2-3 flips and edge removals (pairs of them below "
+                          f"10 deg) on tetrahedra below {REPAIR_ANGLE:g} deg; no node moved, added or removed")
+        if optimize else "none",
         "flips": flips,
         **final,
         "n_below_10deg_boundary_only": int(np.count_nonzero((worst < 10.0) & np.all(kind[tets] == 1, axis=1))),
