@@ -69,7 +69,8 @@ def _worker_gmsh(nodes: int) -> dict:
 
     t0 = time.perf_counter()
     h = (_GMSH_NODES_H3 / nodes) ** (1.0 / 3.0)
-    got = gmsh_adapter.mesh_unit_box(h)
+    with gmsh_adapter.session():
+        got = len(gmsh_adapter.mesh_volume(CUBE, h).nodes)
     return {"nodes": got, "size": h, "seconds": time.perf_counter() - t0, "peak_rss": _peak_rss()}
 
 
