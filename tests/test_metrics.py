@@ -65,3 +65,18 @@ def test_wall_profile_of_simple_cubic_lattice():
     assert phi[0] == pytest.approx(0.327, abs=0.05)
     assert phi[1] == pytest.approx(0.720, abs=0.05)
     assert phi[2] == pytest.approx(phi[1], abs=0.06) and phi[3] == pytest.approx(phi[0], abs=0.06)
+
+
+def test_envelope_volume_agrees_with_monte_carlo(geometries):
+    """The sample lattice is unbiased next to flat walls (an axis-aligned lattice was not:
+    it undercounted a cube's envelope volume by 0.8 %)."""
+    import packmesh
+    from packmesh import boundary, geometry
+
+    cube = geometry.load(geometries / "cube.geo")
+    walls = boundary.make_boundary(cube, packmesh.estimate_radius(1.0, 3000), 0.5)
+    lattice_estimate = metrics.envelope_volume(metrics.Lattice.inside(cube, 300_000), walls.points, walls.radius)
+    pts = np.random.default_rng(1).uniform(0.0, 1.0, size=(600_000, 3))
+    free = np.count_nonzero(~metrics.covered(pts, walls.points, walls.radius))
+    sigma = np.sqrt(free * (1 - free / len(pts))) / len(pts)
+    assert lattice_estimate == pytest.approx(free / len(pts), abs=4 * sigma + 2e-4)
