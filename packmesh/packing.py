@@ -507,8 +507,10 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
         plugs = system.plugs(p.molr_tol) if molr >= p.molr_tol else None
         if molr >= p.molr_tol and plugs is None:
             hi = scale
-            if lo is not None and lo >= hi:
-                lo = None  # what looked unjammed below has jammed: bracket again from above
+            if lo is not None and hi / lo - 1.0 < p.fire_bracket:
+                # the bracket closed on a jammed state: the configuration has moved on from
+                # the one that was unjammed at lo, so bracket again from above
+                lo = None
             new = scale * (1.0 - p.fire_beta * molr) if lo is None else math.sqrt(lo * hi)
         else:
             # unjammed, or jammed only in plugs: the packing as a whole is below jamming
