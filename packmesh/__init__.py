@@ -18,6 +18,7 @@ from .geometry import Container
 from .geometry import load as load_geometry
 from .packing import PackingParameters, estimate_radius
 from .pipeline import Packing, pack
+from .quality import node_quality, quality_report, thin_cloud
 
 __all__ = [
     "BoundarySpheres",
@@ -34,6 +35,9 @@ __all__ = [
     "estimate_radius",
     "load_geometry",
     "make_boundary",
+    "node_quality",
     "pack",
+    "quality_report",
     "read_npz",
+    "thin_cloud",
 ]

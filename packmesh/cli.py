@@ -1,4 +1,4 @@
-"""Command line: ``packmesh pack`` and ``packmesh info``.
+"""Command line: ``packmesh pack``, ``packmesh info`` and ``packmesh quality``.
 
 Only this module turns packmesh exceptions into one-line messages and exit codes:
 1 for bad input or a failed run, 2 for usage errors, 3 for a run that wrote its results but
@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, pipeline
+from . import __version__, export, geometry, pipeline, quality
 from .errors import OutputError, PackmeshError
 from .packing import METHODS, PackingParameters
 
@@ -111,12 +111,21 @@ def _parser() -> argparse.ArgumentParser:
                    help="stop after this many relaxation iterations (default %(default)s)")
     p.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--boundary-spacing", choices=("full", "interior"), default="full",
+                   help="write every boundary node (full, default) or only those thinned to the interior "
+                        "spacing 2r, corners and edges kept (interior)")
 
     i = sub.add_parser("info", help="describe a geometry: volumes, groups, size, sphere counts")
     i.add_argument("geometry")
     i.add_argument("--spacing", type=_positive_float, action="append",
                    help="sphere diameter to estimate the count for (repeatable)")
     i.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
+    q = sub.add_parser("quality", help="node-set quality of a packing: spacing, q, h, h/(2q), coverage")
+    q.add_argument("packing", help="a .npz written by packmesh pack")
+    q.add_argument("--report", help="write the JSON report here")
+    q.add_argument("--samples", type=_positive_int, default=200_000,
+                   help="lattice sample points for the coverage share (default %(default)s)")
+    q.add_argument("--seed", type=int, default=0, help="random seed of the thinning ties (default 0)")
     return parser
 
 
@@ -166,7 +175,15 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     finally:
         if progress is not None:
             progress.close()
-    if args.output:
+    if args.output and args.boundary_spacing == "interior":
+        cloud = result.cloud()
+        cloud.update(result.container_arrays())
+        thinned, info = quality.thin_cloud(cloud, result.container, seed=args.seed)
+        if not args.output.lower().endswith(".npz"):
+            thinned = {k: thinned[k] for k in export.FIELDS}
+        export.write(args.output, thinned)
+        result.report["boundary_thinning"] = info
+    elif args.output:
         result.write(args.output)
     if args.report:
         export.write_json(args.report, result.report)
@@ -208,11 +225,65 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cell(value: float | None, fmt: str = ".4g") -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def _quality_table(rep: dict) -> str:
+    """Rows of metrics, columns interior / boundary / all for the full and the thinned boundary set."""
+    full, thin = rep["full"], rep["thinned"]
+    cols = [("interior", full["interior"]), ("boundary", full["boundary"]), ("all", full["all"]),
+            ("boundary thinned", thin["boundary"]), ("all thinned", thin["all"])]
+
+    def nn(key: str):
+        return lambda g: None if g["nearest_neighbour"] is None else g["nearest_neighbour"][key]
+
+    rows = [
+        ("nodes", lambda g: g["n"], "d"),
+        ("nn distance min", nn("min"), ".4g"),
+        ("nn distance mean", nn("mean"), ".4g"),
+        ("nn distance max", nn("max"), ".4g"),
+        ("nn max / min", nn("max_over_min"), ".3f"),
+        ("nn cv", nn("cv"), ".3f"),
+        ("separation q", lambda g: g["separation_distance"], ".4g"),
+        ("fill distance h", lambda g: g["fill_distance"], ".4g"),
+        ("mesh ratio h/(2q)", lambda g: g["mesh_ratio"], ".3f"),
+        ("covered by q-balls", lambda g: g["coverage"], ".3f"),
+    ]
+    width = max(len(name) for name, _ in cols)
+    lines = [f"{'':<20}" + "".join(f"{name:>{width + 2}}" for name, _ in cols)]
+    for label, get, fmt in rows:
+        lines.append(f"{label:<20}" + "".join(f"{_cell(get(g), fmt):>{width + 2}}" for _, g in cols))
+    gap = [r["interior_boundary_gap"] for r in (full, thin)]
+    if gap[0] is not None:
+        lines.append(f"interior-boundary nearest distance / interior spacing: {gap[0]['min_over_interior_spacing']:.3f} "
+                     f"(full), {gap[1]['min_over_interior_spacing']:.3f} (thinned)")
+    t = rep["thinning"]
+    lines.append(f"thinned to spacing {t['target_spacing']:.4g}: median {t['median_spacing']:.4g}, "
+                 f"kept corners {t['nodes_kept']['corner']}/{t['nodes_before']['corner']}, "
+                 f"edge nodes {t['nodes_kept']['edge']}/{t['nodes_before']['edge']}, "
+                 f"face nodes {t['nodes_kept']['face']}/{t['nodes_before']['face']}")
+    lines.append(f"h is a lower bound within {full['surface_resolution']:.2g} ({full['surface_samples']} wall samples); "
+                 f"coverage on {full['coverage_samples']} lattice points")
+    return "\n".join(lines)
+
+
+def _cmd_quality(args: argparse.Namespace) -> int:
+    if args.report:
+        _check_json(args.report)
+    cloud, container = quality.load_packing(args.packing)
+    rep = quality.quality_report(cloud, container, coverage_samples=args.samples, seed=args.seed)
+    if args.report:
+        export.write_json(args.report, rep)
+    print(_quality_table(rep))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (so tests can call it in-process)."""
     args = _parser().parse_args(argv)
     try:
-        return {"pack": _cmd_pack, "info": _cmd_info}[args.command](args)
+        return {"pack": _cmd_pack, "info": _cmd_info, "quality": _cmd_quality}[args.command](args)
     except PackmeshError as exc:
         print(f"packmesh: error: {exc}", file=sys.stderr)
         return 1
