@@ -256,15 +256,16 @@ def _quality_table(rep: dict) -> str:
         lines.append(f"{label:<20}" + "".join(f"{_cell(get(g), fmt):>{width + 2}}" for _, g in cols))
     gap = [r["interior_boundary_gap"] for r in (full, thin)]
     if gap[0] is not None:
-        lines.append(f"interior-boundary nearest distance / interior spacing: {gap[0]['min_over_interior_spacing']:.3f} "
-                     f"(full), {gap[1]['min_over_interior_spacing']:.3f} (thinned)")
+        lines.append("interior-boundary nearest distance / interior spacing: "
+                     f"{gap[0]['min_over_interior_spacing']:.3f} (full), "
+                     f"{gap[1]['min_over_interior_spacing']:.3f} (thinned)")
     t = rep["thinning"]
     lines.append(f"thinned to spacing {t['target_spacing']:.4g}: median {t['median_spacing']:.4g}, "
                  f"kept corners {t['nodes_kept']['corner']}/{t['nodes_before']['corner']}, "
                  f"edge nodes {t['nodes_kept']['edge']}/{t['nodes_before']['edge']}, "
                  f"face nodes {t['nodes_kept']['face']}/{t['nodes_before']['face']}")
-    lines.append(f"h is a lower bound within {full['surface_resolution']:.2g} ({full['surface_samples']} wall samples); "
-                 f"coverage on {full['coverage_samples']} lattice points")
+    lines.append(f"h is a lower bound within {full['surface_resolution']:.2g} "
+                 f"({full['surface_samples']} wall samples); coverage on {full['coverage_samples']} lattice points")
     return "\n".join(lines)
 
 

@@ -44,12 +44,12 @@ _SURFACE_RESOLUTION = 0.25
 _FLAT_TET = 1e-9
 # A node within this fraction of the boundary spacing of a feature edge / corner lies on it.
 _FEATURE_TOLERANCE = 0.1
-# Median nearest-neighbour distance of a maximal independent set over its exclusion distance
-# (the first guess; the thinning loop measures and corrects it), the corrections allowed, and
-# the relative tolerance on the achieved median spacing.
-_NN_PER_EXCLUSION = 1.15
-_THIN_ITERATIONS = 4
-_THIN_TOLERANCE = 0.02
+# Exclusion distances tried by the thinning, over the target spacing; how far the median spacing
+# of a thinned set may be off the target; and the wall sample spacing, over the target, of the
+# wall fill distance that ranks the sets.
+_THIN_FACTORS = np.linspace(0.6, 1.0, 9)
+_THIN_TOLERANCE = 0.05
+_THIN_WALL_RESOLUTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -248,8 +248,10 @@ def thin_boundary(
     """Indices of a subset of the (m, 3) boundary ``points`` with median spacing ``spacing``.
 
     A maximal set of points more than an exclusion distance apart, corners preferred over
-    edge nodes over face nodes (ties broken at random by ``rng``); the exclusion distance is
-    corrected until the median nearest-neighbour distance of the kept nodes meets ``spacing``.
+    edge nodes over face nodes (ties broken at random by ``rng``). Exclusion distances of 0.6
+    to 1.0 ``spacing`` are tried; of the sets whose median nearest-neighbour distance is within
+    5 % of ``spacing``, the one with the smallest mesh ratio on the wall (fill distance over the
+    wall / smallest spacing) is kept; if none is, the one whose median is closest.
     Returns (sorted indices (k,), a description: exclusion distance, median spacing and the
     nodes of each class before and after).
     """
@@ -257,18 +259,28 @@ def thin_boundary(
         return np.arange(len(points)), {"exclusion_distance": 0.0, "median_spacing": None}
     cls = feature_class(points, wall, _FEATURE_TOLERANCE * float(np.median(nearest_neighbour_distance(points))))
     priority = cls + rng.random(len(points))
-    delta = spacing / _NN_PER_EXCLUSION
-    for _ in range(_THIN_ITERATIONS):
-        keep = _priority_independent_set(points, priority, delta)
-        median = float(np.median(nearest_neighbour_distance(points[keep])))
-        if abs(median / spacing - 1.0) < _THIN_TOLERANCE:
-            break
-        delta *= spacing / median
+    # On a discrete candidate set the median spacing stays on a plateau over a range of
+    # exclusion distances while the smallest spacing and the holes change: of the sets on the
+    # plateau at the target, keep the one with the best mesh ratio on the wall.
+    wall_points = surface_samples(wall, _THIN_WALL_RESOLUTION * spacing).points
+    best, best_score = None, math.inf
+    for factor in _THIN_FACTORS:
+        keep = _priority_independent_set(points, priority, factor * spacing)
+        nn = nearest_neighbour_distance(points[keep])
+        median = float(np.median(nn))
+        h = float(cKDTree(points[keep]).query(wall_points)[0].max())
+        on_target = abs(median / spacing - 1.0) <= _THIN_TOLERANCE
+        # off-target sets rank behind every on-target one, by their distance from the target
+        score = h / float(nn.min()) if on_target else 1e6 * (1.0 + abs(median / spacing - 1.0))
+        if score < best_score:
+            best, best_score = (factor * spacing, keep, median, h), score
+    delta, keep, median, h = best
     names = ("corner", "edge", "face")
     return keep, {
         "target_spacing": float(spacing),
         "exclusion_distance": float(delta),
         "median_spacing": median,
+        "wall_fill_distance": h,
         "min_spacing": float(nearest_neighbour_distance(points[keep]).min()),
         "nodes_before": {names[c]: int(np.count_nonzero(cls == c)) for c in range(3)},
         "nodes_kept": {names[c]: int(np.count_nonzero(cls[keep] == c)) for c in range(3)},
