@@ -310,3 +310,53 @@ def _collect_triangles(surfaces: list[int]) -> SurfaceMesh:
     triangles = np.concatenate(tris)
     used, inverse = np.unique(triangles, return_inverse=True)
     return SurfaceMesh(coords[used].copy(), inverse.reshape(-1, 3), np.concatenate(owner))
+
+
+@dataclass
+class TetMesh:
+    """A tetrahedral mesh: nodes (N, 3); tets (K, 4) int64 indices into ``nodes``; on_wall (N,) bool,
+    the nodes of the surface triangles."""
+
+    nodes: np.ndarray
+    tets: np.ndarray
+    on_wall: np.ndarray
+
+
+def uniform_tet_mesh(path: Path, size: float, allow_shell: bool = False) -> TetMesh:
+    """gmsh's own tetrahedral mesh of the file at one element size everywhere (a reference
+    for comparisons, not packmesh's mesh). Must be called inside :func:`session`."""
+    load(path, allow_shell)
+    _reset_size_controls()
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", size)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    try:
+        gmsh.model.mesh.generate(3)
+    except Exception as exc:
+        raise GeometryError(f"{path}: volume meshing failed: {_last_error(exc)}") from exc
+    node_tags, coords, _ = gmsh.model.mesh.getNodes()
+    lookup = np.full(int(node_tags.max()) + 1, -1, dtype=np.int64)
+    lookup[node_tags.astype(np.int64)] = np.arange(len(node_tags))
+    _, tet_nodes = gmsh.model.mesh.getElementsByType(4)
+    _, tri_nodes = gmsh.model.mesh.getElementsByType(2)
+    tets = lookup[tet_nodes.astype(np.int64)].reshape(-1, 4)
+    used, inverse = np.unique(tets, return_inverse=True)
+    on_wall = np.zeros(len(node_tags), dtype=bool)
+    on_wall[lookup[tri_nodes.astype(np.int64)]] = True
+    return TetMesh(coords.reshape(-1, 3)[used].copy(), inverse.reshape(-1, 4), on_wall[used])
+
+
+def tet_mesh_with_nodes(path: Path, count: int, allow_shell: bool = False, tolerance: float = 0.05) -> TetMesh:
+    """:func:`uniform_tet_mesh` with its size corrected (at most three meshes) until it has
+    ``count`` nodes within ``tolerance``; opens its own :func:`session`."""
+    with session():
+        info = load(path, allow_shell)
+    volume = float(np.prod(info.bbox[1] - info.bbox[0]))
+    size = (volume / count) ** (1.0 / 3.0)  # about one node per size^3 (measured on the cube)
+    for _ in range(3):
+        with session():
+            mesh = uniform_tet_mesh(path, size, allow_shell)
+        if abs(len(mesh.nodes) / count - 1.0) < tolerance:
+            break
+        size *= (len(mesh.nodes) / count) ** (1.0 / 3.0)
+    return mesh

@@ -1,0 +1,114 @@
+"""Node-set quality in the unit cube: packmesh (full and thinned boundary) against gmsh's
+tetrahedral-mesh vertices, scipy's Poisson disk sampling and an FCC lattice, at about the same
+node count.
+
+    python examples/node_quality.py --n 10000
+
+Prints one row per node set (nearest-neighbour spacing, separation q, fill distance h, the mesh
+ratio h / (2 q) and the share of the cube covered by balls of radius q) and returns the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import qmc
+
+import packmesh
+from packmesh import boundary, gmsh_adapter, quality
+
+CUBE = Path(__file__).resolve().parent.parent / "geometries" / "cube.geo"
+# Poisson disk count per unit volume times radius^3 (measured; a sample costs too much to correct).
+_POISSON_NODES_RADIUS3 = 0.58
+
+
+def internal_count(container: packmesh.Container, total: int, overlap: float = 0.5) -> int:
+    """Internal sphere count whose packing has about ``total`` nodes, boundary included."""
+    lo, hi = 1, total
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        r = packmesh.estimate_radius(container.volume, mid)
+        lo, hi = (mid, hi) if mid + boundary.estimate_count(container, r, overlap) <= total else (lo, mid)
+    return lo
+
+
+def gmsh_vertices(total: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (N, 3) of a gmsh tet mesh of the cube with about ``total`` of them, and kind (N,)."""
+    mesh = gmsh_adapter.tet_mesh_with_nodes(CUBE, total)
+    return mesh.nodes, mesh.on_wall.astype(np.int8)
+
+
+def poisson_disk(total: int, seed: int) -> np.ndarray:
+    """scipy's Poisson disk sample filling the unit cube (the cube is its own domain, so
+    carving it by the inside test removes nothing)."""
+    radius = (_POISSON_NODES_RADIUS3 / total) ** (1.0 / 3.0)
+    return qmc.PoissonDisk(3, radius=radius, rng=np.random.default_rng(seed)).fill_space()
+
+
+def fcc_lattice(total: int) -> tuple[np.ndarray, np.ndarray]:
+    """An FCC lattice filling the closed unit cube (nodes on the faces too), about ``total`` nodes."""
+    cells = max(1, round((total / 4.0) ** (1.0 / 3.0)))
+    a = 1.0 / cells
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    g = np.arange(cells + 1) * a
+    corner = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 1, 3)
+    p = (corner + base).reshape(-1, 3)
+    p = p[np.all(p <= 1.0 + 1e-12, axis=1)]
+    on_wall = np.any((p < 1e-12) | (p > 1.0 - 1e-12), axis=1)
+    return p, on_wall.astype(np.int8)
+
+
+def row(name: str, result: dict) -> dict:
+    a = result["all"]
+    nn = a["nearest_neighbour"]
+    return {
+        "name": name,
+        "n": a["n"],
+        "nn_min": nn["min"], "nn_mean": nn["mean"], "nn_max": nn["max"], "nn_cv": nn["cv"],
+        "q": a["separation_distance"], "h": a["fill_distance"], "mesh_ratio": a["mesh_ratio"],
+        "coverage": a["coverage"],
+        "boundary_mesh_ratio": result["boundary"]["mesh_ratio"],
+    }
+
+
+def table(rows: list[dict]) -> str:
+    head = f"{'node set':<28}{'n':>7}{'nn min':>9}{'nn mean':>9}{'nn cv':>7}{'q':>9}{'h':>9}{'h/(2q)':>8}{'cover':>7}"
+    lines = [head]
+    for r in rows:
+        lines.append(f"{r['name']:<28}{r['n']:>7}{r['nn_min']:>9.4f}{r['nn_mean']:>9.4f}{r['nn_cv']:>7.3f}"
+                     f"{r['q']:>9.4f}{r['h']:>9.4f}{r['mesh_ratio']:>8.3f}{r['coverage']:>7.3f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=10000, help="about this many nodes per set (default 10000)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--samples", type=int, default=200_000, help="lattice points for the coverage share")
+    args = parser.parse_args(argv)
+    container = packmesh.load_geometry(CUBE)
+    result = packmesh.pack(container, internal_count(container, args.n), seed=args.seed)
+    cloud = result.cloud()
+    cloud.update(result.container_arrays())
+    thinned, _ = quality.thin_cloud(cloud, container, seed=args.seed)
+    sets = [
+        ("packmesh, full boundary", cloud["points"], cloud["kind"]),
+        ("packmesh, thinned boundary", thinned["points"], thinned["kind"]),
+        ("gmsh tet vertices", *gmsh_vertices(args.n)),
+        ("scipy PoissonDisk", poisson_disk(args.n, args.seed), None),
+        ("FCC lattice", *fcc_lattice(args.n)),
+    ]
+    # one wall sample spacing for every set, so their fill distances are equally exact
+    resolution = 0.25 * (1.0 / args.n) ** (1.0 / 3.0)
+    rows = [row(name, quality.node_quality(p, container, kind, coverage_samples=args.samples, resolution=resolution))
+            for name, p, kind in sets]
+    print(table(rows))
+    print(f"h is a lower bound within {resolution / math.sqrt(3.0):.2g}; FCC: h/(2q) = 1/sqrt(2) = 0.707")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
