@@ -4,8 +4,10 @@ node count.
 
     python examples/node_quality.py --n 10000
 
-Prints one row per node set (nearest-neighbour spacing, separation q, fill distance h, the mesh
-ratio h / (2 q) and the share of the cube covered by balls of radius q) and returns the rows.
+packmesh packs twice: once so that all its nodes number about n, and once so that they do
+after the boundary is thinned to the interior spacing. Prints one row per node set
+(nearest-neighbour spacing, separation q, fill distance h, the mesh ratio h / (2 q) and the
+share of the cube covered by balls of radius q) and returns the rows.
 """
 
 from __future__ import annotations
@@ -18,20 +20,21 @@ import numpy as np
 from scipy.stats import qmc
 
 import packmesh
-from packmesh import boundary, gmsh_adapter, quality
+from packmesh import gmsh_adapter, quality
 
 CUBE = Path(__file__).resolve().parent.parent / "geometries" / "cube.geo"
 # Poisson disk count per unit volume times radius^3 (measured; a sample costs too much to correct).
 _POISSON_NODES_RADIUS3 = 0.58
 
 
-def internal_count(container: packmesh.Container, total: int, overlap: float = 0.5) -> int:
-    """Internal sphere count whose packing has about ``total`` nodes, boundary included."""
+def internal_count(container: packmesh.Container, total: int, boundary_spacing: float) -> int:
+    """Internal sphere count whose packing has about ``total`` nodes when its boundary nodes
+    are ``boundary_spacing`` sphere diameters apart (1 - overlap for the full set, 1 thinned)."""
     lo, hi = 1, total
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        r = packmesh.estimate_radius(container.volume, mid)
-        lo, hi = (mid, hi) if mid + boundary.estimate_count(container, r, overlap) <= total else (lo, mid)
+        d = 2.0 * boundary_spacing * packmesh.estimate_radius(container.volume, mid)
+        lo, hi = (mid, hi) if mid + container.surface_area / (math.sqrt(3.0) / 2.0 * d * d) <= total else (lo, mid)
     return lo
 
 
@@ -50,7 +53,11 @@ def poisson_disk(total: int, seed: int) -> np.ndarray:
 
 def fcc_lattice(total: int) -> tuple[np.ndarray, np.ndarray]:
     """An FCC lattice filling the closed unit cube (nodes on the faces too), about ``total`` nodes."""
-    cells = max(1, round((total / 4.0) ** (1.0 / 3.0)))
+
+    def count(c: int) -> int:  # cube corners, plus three face centres per cell with their far faces
+        return (c + 1) ** 3 + 3 * c * c * (c + 1)
+
+    cells = min(range(1, 200), key=lambda c: abs(count(c) - total))
     a = 1.0 / cells
     base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
     g = np.arange(cells + 1) * a
@@ -87,13 +94,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=10000, help="about this many nodes per set (default 10000)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--samples", type=int, default=200_000, help="lattice points for the coverage share")
+    parser.add_argument("--samples", type=int, default=200_000, help="random points for the coverage share")
     args = parser.parse_args(argv)
     container = packmesh.load_geometry(CUBE)
-    result = packmesh.pack(container, internal_count(container, args.n), seed=args.seed)
-    cloud = result.cloud()
-    cloud.update(result.container_arrays())
-    thinned, _ = quality.thin_cloud(cloud, container, seed=args.seed)
+    cloud = packmesh.pack(container, internal_count(container, args.n, 0.5), seed=args.seed).cloud()
+    # a second packing, so that the thinned set too has about n nodes
+    dense = packmesh.pack(container, internal_count(container, args.n, 1.0), seed=args.seed)
+    thinned = dense.cloud()
+    thinned.update(dense.container_arrays())
+    thinned, _ = quality.thin_cloud(thinned, container, seed=args.seed)
     sets = [
         ("packmesh, full boundary", cloud["points"], cloud["kind"]),
         ("packmesh, thinned boundary", thinned["points"], thinned["kind"]),

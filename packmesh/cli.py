@@ -124,8 +124,9 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("packing", help="a .npz written by packmesh pack")
     q.add_argument("--report", help="write the JSON report here")
     q.add_argument("--samples", type=_positive_int, default=200_000,
-                   help="lattice sample points for the coverage share (default %(default)s)")
-    q.add_argument("--seed", type=int, default=0, help="random seed of the thinning ties (default 0)")
+                   help="random sample points for the coverage share (default %(default)s)")
+    q.add_argument("--seed", type=int, default=0,
+                   help="random seed of the thinning ties and the coverage samples (default 0)")
     return parser
 
 
@@ -265,7 +266,7 @@ def _quality_table(rep: dict) -> str:
                  f"edge nodes {t['nodes_kept']['edge']}/{t['nodes_before']['edge']}, "
                  f"face nodes {t['nodes_kept']['face']}/{t['nodes_before']['face']}")
     lines.append(f"h is a lower bound within {full['surface_resolution']:.2g} "
-                 f"({full['surface_samples']} wall samples); coverage on {full['coverage_samples']} lattice points")
+                 f"({full['surface_samples']} wall samples); coverage on {full['coverage_samples']} random points")
     return "\n".join(lines)
 
 

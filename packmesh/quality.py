@@ -14,7 +14,7 @@ candidates lie on the wall, which is sampled on a barycentric grid of every refe
 triangle (vertices, so the wall's corners, edge points and face points). The distance is
 1-Lipschitz, so the reported h is a lower bound within ``surface_resolution`` (the covering
 radius of the wall samples on the wall) of the exact covering radius of the faceted wall. The
-coverage share is counted on a regular lattice of sample points (``coverage_samples`` of them).
+coverage share is counted on ``coverage_samples`` seeded uniform random points in the container.
 
 Boundary nodes of a packing at 50 % overlap sit one radius apart, half the interior spacing 2 r.
 :func:`thin_boundary` keeps a maximal subset at least the interior spacing apart, taking corners
@@ -35,7 +35,7 @@ from . import export, geometry
 from .boundary import _feature_edges, _priority_independent_set, nearest_neighbour_distance
 from .errors import InputError
 from .geometry import Container, Wall
-from .metrics import Lattice
+from .pipeline import seed_points
 
 # Wall sample spacing as a fraction of the median nearest-neighbour distance of the nodes.
 _SURFACE_RESOLUTION = 0.25
@@ -44,11 +44,11 @@ _SURFACE_RESOLUTION = 0.25
 _FLAT_TET = 1e-9
 # A node within this fraction of the boundary spacing of a feature edge / corner lies on it.
 _FEATURE_TOLERANCE = 0.1
-# Exclusion distances tried by the thinning, over the target spacing; how far the median spacing
-# of a thinned set may be off the target; and the wall sample spacing, over the target, of the
-# wall fill distance that ranks the sets.
-_THIN_FACTORS = np.linspace(0.6, 1.0, 9)
-_THIN_TOLERANCE = 0.05
+# Exclusion distances tried by the thinning, over the target spacing; how much farther (relative
+# to the target) than the closest try the median spacing of a kept set may be; and the wall
+# sample spacing, over the target, of the wall fill distance that ranks the sets.
+_THIN_FACTORS = np.linspace(0.5, 1.0, 11)
+_THIN_TOLERANCE = 0.02
 _THIN_WALL_RESOLUTION = 0.25
 
 
@@ -175,6 +175,7 @@ def node_quality(
     *,
     coverage_samples: int = 200_000,
     resolution: float | None = None,
+    seed: int = 0,
 ) -> dict:
     """Quality numbers of a node set (N, 3) in ``container``, for the whole set and by kind.
 
@@ -184,7 +185,9 @@ def node_quality(
     "boundary", and for "interior" the core of the container farther than the mean interior
     nearest-neighbour distance from the wall (an interior node set is not meant to cover the
     wall layer). ``resolution``: wall sample spacing (default a quarter of the median
-    nearest-neighbour distance). Groups without nodes get ``None`` entries.
+    nearest-neighbour distance). The covered share is counted on ``coverage_samples`` points
+    drawn uniformly in the container from a generator seeded with ``seed`` (standard error
+    below 0.0012 at the default 200,000). Groups without nodes get ``None`` entries.
     """
     points = np.asarray(points, dtype=float)
     kind = np.zeros(len(points), np.int8) if kind is None else np.asarray(kind)
@@ -194,24 +197,26 @@ def node_quality(
     if resolution is None:
         resolution = _SURFACE_RESOLUTION * float(np.median(nearest_neighbour_distance(points)))
     surface = surface_samples(container.wall, resolution)
-    lattice = Lattice.inside(container, coverage_samples)
-    ones = np.ones(len(lattice.points))
+    # Monte Carlo rather than a lattice: a lattice aliases with the layer of q-balls on a flat wall
+    samples = seed_points(container, coverage_samples, np.random.default_rng(seed))
+    ones = np.ones(len(samples))
     wall_tree = cKDTree(np.unique(surface.points, axis=0))  # shared triangle edges repeat points
     margin = float(nearest_neighbour_distance(interior).mean()) if len(interior) >= 2 else 0.0
     core_candidates = voronoi_candidates(interior, container)
     # a bounded query: far from a wall of sample points an unbounded nearest search is slow
     core_candidates = core_candidates[wall_tree.query(core_candidates, distance_upper_bound=margin)[0] > margin]
-    core = wall_tree.query(lattice.points, distance_upper_bound=margin)[0] > margin
+    core = wall_tree.query(samples, distance_upper_bound=margin)[0] > margin
     return {
         "all": _group(points, np.concatenate([voronoi_candidates(points, container), surface.points]),
-                      lattice.points, ones, "container"),
-        "interior": _group(interior, core_candidates, lattice.points[core], ones[core],
+                      samples, ones, "container"),
+        "interior": _group(interior, core_candidates, samples[core], ones[core],
                            f"container farther than {margin:.6g} from the wall"),
         "boundary": _group(boundary, surface.points, surface.points, surface.weight, "wall"),
         "interior_boundary_gap": _gap(interior, boundary),
         "surface_resolution": surface.resolution,
         "surface_samples": int(len(surface.points)),
-        "coverage_samples": int(len(lattice.points)),
+        "coverage_samples": int(len(samples)),
+        "coverage_seed": seed,
     }
 
 
@@ -248,10 +253,12 @@ def thin_boundary(
     """Indices of a subset of the (m, 3) boundary ``points`` with median spacing ``spacing``.
 
     A maximal set of points more than an exclusion distance apart, corners preferred over
-    edge nodes over face nodes (ties broken at random by ``rng``). Exclusion distances of 0.6
+    edge nodes over face nodes (ties broken at random by ``rng``). Exclusion distances of 0.5
     to 1.0 ``spacing`` are tried; of the sets whose median nearest-neighbour distance is within
-    5 % of ``spacing``, the one with the smallest mesh ratio on the wall (fill distance over the
-    wall / smallest spacing) is kept; if none is, the one whose median is closest.
+    2 % (of ``spacing``) as close to ``spacing`` as the closest one, the one with the smallest
+    mesh ratio on the wall (fill distance over the wall / smallest spacing) is kept. A subset
+    can only reach spacings near sqrt(3) and 2 times the boundary spacing, so the median
+    misses ``spacing`` when the boundary radius is not about 1.15 times the interior one.
     Returns (sorted indices (k,), a description: exclusion distance, median spacing and the
     nodes of each class before and after).
     """
@@ -259,29 +266,29 @@ def thin_boundary(
         return np.arange(len(points)), {"exclusion_distance": 0.0, "median_spacing": None}
     cls = feature_class(points, wall, _FEATURE_TOLERANCE * float(np.median(nearest_neighbour_distance(points))))
     priority = cls + rng.random(len(points))
-    # On a discrete candidate set the median spacing stays on a plateau over a range of
-    # exclusion distances while the smallest spacing and the holes change: of the sets on the
-    # plateau at the target, keep the one with the best mesh ratio on the wall.
+    # A subset of nodes on a triangulation of spacing s has its median spacing on plateaus near
+    # sqrt(3) s and 2 s, over ranges of the exclusion distance in which the smallest spacing and
+    # the holes still change: of the sets on the plateau closest to the target, keep the one
+    # with the best mesh ratio on the wall.
     wall_points = surface_samples(wall, _THIN_WALL_RESOLUTION * spacing).points
-    best, best_score = None, math.inf
+    tries = []
     for factor in _THIN_FACTORS:
         keep = _priority_independent_set(points, priority, factor * spacing)
         nn = nearest_neighbour_distance(points[keep])
-        median = float(np.median(nn))
         h = float(cKDTree(points[keep]).query(wall_points)[0].max())
-        on_target = abs(median / spacing - 1.0) <= _THIN_TOLERANCE
-        # off-target sets rank behind every on-target one, by their distance from the target
-        score = h / float(nn.min()) if on_target else 1e6 * (1.0 + abs(median / spacing - 1.0))
-        if score < best_score:
-            best, best_score = (factor * spacing, keep, median, h), score
-    delta, keep, median, h = best
+        tries.append((abs(float(np.median(nn)) / spacing - 1.0), h / float(nn.min()), factor * spacing, keep))
+    closest = min(t[0] for t in tries)
+    _, _, delta, keep = min((t for t in tries if t[0] <= closest + _THIN_TOLERANCE), key=lambda t: t[1])
+    nn = nearest_neighbour_distance(points[keep])
+    median = float(np.median(nn))
+    h = float(cKDTree(points[keep]).query(wall_points)[0].max())
     names = ("corner", "edge", "face")
     return keep, {
         "target_spacing": float(spacing),
         "exclusion_distance": float(delta),
         "median_spacing": median,
         "wall_fill_distance": h,
-        "min_spacing": float(nearest_neighbour_distance(points[keep]).min()),
+        "min_spacing": float(nn.min()),
         "nodes_before": {names[c]: int(np.count_nonzero(cls == c)) for c in range(3)},
         "nodes_kept": {names[c]: int(np.count_nonzero(cls[keep] == c)) for c in range(3)},
     }
@@ -342,7 +349,7 @@ def quality_report(
 
     def measure(c: dict[str, np.ndarray]) -> dict:
         return node_quality(c["points"], container, c["kind"], coverage_samples=coverage_samples,
-                            resolution=resolution)
+                            resolution=resolution, seed=seed)
 
     return {
         "packing": str(container.source),
