@@ -5,7 +5,7 @@ For a node set X in a container Ω the numbers of the node-generation literature
 - nearest-neighbour distance statistics (min / mean / max, max/min, coefficient of variation);
 - separation distance q = ½ min_{i≠j} |x_i − x_j|;
 - fill distance (covering radius) h = max_{y ∈ Ω} min_i |y − x_i|;
-- mesh ratio h / (2 q): 0.707 for an FCC lattice, about 1.57 for gmsh's tetrahedral vertices;
+- mesh ratio h / (2 q): 0.707 for an FCC lattice, about 1.5 for gmsh's tetrahedral vertices;
 - coverage: the share of Ω inside balls of radius q around the nodes.
 
 How exact h is. The distance to the nearest node has its local maxima inside Ω at Voronoi
@@ -17,8 +17,10 @@ radius of the wall samples on the wall) of the exact covering radius of the face
 coverage share is counted on ``coverage_samples`` seeded uniform random points in the container.
 
 Boundary nodes of a packing at 50 % overlap sit one radius apart, half the interior spacing 2 r.
-:func:`thin_boundary` keeps a maximal subset at least the interior spacing apart, taking corners
-first, then nodes on feature edges, then face nodes, so corners and edges stay covered.
+:func:`thin_boundary` keeps a maximal subset of them, pairwise farther apart than an exclusion
+distance, taking corners first, then nodes on feature edges, then face nodes, so corners and
+edges stay covered; the exclusion distance is chosen so that the median spacing comes as close
+to 2 r as a subset allows.
 """
 
 from __future__ import annotations
@@ -126,10 +128,12 @@ def spacing_statistics(points: np.ndarray) -> dict[str, float] | None:
     }
 
 
-def _covering(nodes: np.ndarray, candidates: np.ndarray) -> float | None:
+def _covering(nodes: np.ndarray, candidates: np.ndarray) -> tuple[float | None, list[float] | None]:
+    """The largest distance from a candidate point to its nearest node, and that point."""
     if len(nodes) == 0 or len(candidates) == 0:
-        return None
-    return float(cKDTree(nodes).query(candidates)[0].max())
+        return None, None
+    d, _ = cKDTree(nodes).query(candidates)
+    return float(d.max()), candidates[int(np.argmax(d))].tolist()
 
 
 def _covered_share(nodes: np.ndarray, samples: np.ndarray, weight: np.ndarray, radius: float) -> float | None:
@@ -142,13 +146,14 @@ def _covered_share(nodes: np.ndarray, samples: np.ndarray, weight: np.ndarray, r
 def _group(nodes: np.ndarray, candidates: np.ndarray, samples: np.ndarray, weight: np.ndarray, domain: str) -> dict:
     stats = spacing_statistics(nodes)
     q = None if stats is None else 0.5 * stats["min"]
-    h = _covering(nodes, candidates)
+    h, where = _covering(nodes, candidates)
     return {
         "n": int(len(nodes)),
         "domain": domain,
         "nearest_neighbour": stats,
         "separation_distance": q,
         "fill_distance": h,
+        "fill_distance_point": where,
         "mesh_ratio": None if q is None or h is None or q == 0 else h / (2.0 * q),
         "coverage": None if q is None else _covered_share(nodes, samples, weight, q),
     }

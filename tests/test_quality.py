@@ -14,7 +14,8 @@ from packmesh.cli import main
 from packmesh.quality import feature_class, load_packing, node_quality, thin_cloud
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-GROUP_KEYS = {"n", "domain", "nearest_neighbour", "separation_distance", "fill_distance", "mesh_ratio", "coverage"}
+GROUP_KEYS = {"n", "domain", "nearest_neighbour", "separation_distance", "fill_distance", "fill_distance_point",
+              "mesh_ratio", "coverage"}
 CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=float)
 
 
