@@ -18,6 +18,7 @@ from .geometry import Container
 from .geometry import load as load_geometry
 from .packing import PackingParameters, estimate_radius
 from .pipeline import Packing, pack
+from .quality import node_quality, quality_report, thin_cloud
 from .tetra import TetMesh, mesh_packing, tetrahedralize, to_skfem
 
 __all__ = [
@@ -37,8 +38,11 @@ __all__ = [
     "load_geometry",
     "make_boundary",
     "mesh_packing",
+    "node_quality",
     "pack",
+    "quality_report",
     "read_npz",
     "tetrahedralize",
+    "thin_cloud",
     "to_skfem",
 ]

@@ -320,10 +320,12 @@ TET_ALGORITHMS = {"hxt": 10, "delaunay": 1}
 
 @dataclass
 class VolumeMesh:
-    """A tetrahedral mesh: nodes (N, 3) float64, tets (M, 4) int64 indices into ``nodes``."""
+    """A tetrahedral mesh: nodes (N, 3) float64, tets (M, 4) int64 indices into ``nodes``;
+    on_wall (N,) bool, the nodes on the surface (None where not known)."""
 
     nodes: np.ndarray
     tets: np.ndarray
+    on_wall: np.ndarray | None = None
 
 
 def _add_discrete_surfaces(points: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray) -> list[int]:
@@ -428,9 +430,11 @@ def _tets_on(points: np.ndarray) -> VolumeMesh:
 
 
 def mesh_volume(path: Path, size: float, allow_shell: bool = False) -> VolumeMesh:
-    """gmsh's own default 3D mesh of the geometry file ``path`` at uniform size ``size``.
+    """gmsh's own default 3D mesh of the geometry file ``path`` at uniform size ``size`` (a
+    reference for comparisons, not packmesh's mesh).
 
-    Only the nodes used by tetrahedra are kept. Must run inside :func:`session`.
+    Only the nodes used by tetrahedra are kept; ``on_wall`` marks those of surface triangles.
+    Must run inside :func:`session`.
     """
     load(path, allow_shell)
     _reset_size_controls()
@@ -444,7 +448,26 @@ def mesh_volume(path: Path, size: float, allow_shell: bool = False) -> VolumeMes
     tags, coords, _ = gmsh.model.mesh.getNodes()
     lookup = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
     lookup[tags.astype(np.int64)] = np.arange(len(tags))
-    types, _, nodes = gmsh.model.mesh.getElements(3)
-    tets = np.concatenate([lookup[n.astype(np.int64)].reshape(-1, 4) for t, n in zip(types, nodes) if t == 4])
+    _, tet_nodes = gmsh.model.mesh.getElementsByType(4)
+    _, tri_nodes = gmsh.model.mesh.getElementsByType(2)
+    tets = lookup[tet_nodes.astype(np.int64)].reshape(-1, 4)
     used, inverse = np.unique(tets, return_inverse=True)
-    return VolumeMesh(coords.reshape(-1, 3)[used].copy(), inverse.reshape(-1, 4))
+    on_wall = np.zeros(len(tags), dtype=bool)
+    on_wall[lookup[tri_nodes.astype(np.int64)]] = True
+    return VolumeMesh(coords.reshape(-1, 3)[used].copy(), inverse.reshape(-1, 4), on_wall[used])
+
+
+def tet_mesh_with_nodes(path: Path, count: int, allow_shell: bool = False, tolerance: float = 0.05) -> VolumeMesh:
+    """:func:`mesh_volume` with its size corrected (at most three meshes) until it has
+    ``count`` nodes within ``tolerance``; opens its own :func:`session`."""
+    with session():
+        info = load(path, allow_shell)
+    volume = float(np.prod(info.bbox[1] - info.bbox[0]))
+    size = (volume / count) ** (1.0 / 3.0)  # about one node per size^3 (measured on the cube)
+    for _ in range(3):
+        with session():
+            mesh = mesh_volume(path, size, allow_shell)
+        if abs(len(mesh.nodes) / count - 1.0) < tolerance:
+            break
+        size *= (len(mesh.nodes) / count) ** (1.0 / 3.0)
+    return mesh
