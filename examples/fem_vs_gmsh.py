@@ -1,7 +1,7 @@
 """packmesh's tetrahedral meshes against gmsh's own 3D meshes at the same node count: quality,
 time, and the error of a scikit-fem P1 Poisson solve with a manufactured solution.
 
-    python examples/fem_vs_gmsh.py                       # cube and bracket, n = 300, 1200, 4800, overlap 0.3
+    python examples/fem_vs_gmsh.py                       # cube and bracket, n = 300, 1200, 4800, overlap 0.2
     python examples/fem_vs_gmsh.py --n 100 300 --geometry cube
 
 u = sin(pi x) sin(pi y) sin(pi z), f = 3 pi^2 u, Dirichlet data u on the whole boundary. The
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--n", type=int, nargs="+", default=[300, 1200, 4800], help="internal spheres per run")
     # 0.3 spaces the boundary nodes 1.4 radii apart, near the interior's 2: at the packing default
     # 0.5 two thirds of the nodes are on the wall (see README, "Tetrahedral meshes")
-    parser.add_argument("--overlap", type=float, default=0.3, help="boundary sphere overlap rate (default 0.3)")
+    parser.add_argument("--overlap", type=float, default=0.2, help="boundary sphere overlap rate (default 0.2)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the rows here")
     args = parser.parse_args(argv)

@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--geometry", default="civil_structure", help="bundled geometry name")
     parser.add_argument("--n", type=int, default=4000, help="internal spheres")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--overlap", type=float, default=0.3,
-                        help="boundary sphere overlap (default 0.3: boundary spacing near the interior's)")
+    parser.add_argument("--overlap", type=float, default=0.2,
+                        help="boundary sphere overlap (default 0.2: boundary spacing 1.6 r, near the interior 2 r)")
     parser.add_argument("--out", type=Path, default=Path("out"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -24,9 +24,11 @@ _BYTES_PER_INTERNAL = 2500
 _BYTES_PER_BOUNDARY = 600
 _BYTES_PER_SAMPLE = 250
 _BYTES_BASE = 300 * 2**20
-# Lattice sample points for the envelope and bulk volumes: per sphere, and bounds.
+# Lattice sample points for the envelope and bulk volumes: per sphere, and bounds. The error of
+# the envelope volume is about sqrt(layer share / samples) (a thin layer hit at random), 0.05 %
+# at a million samples whatever n, so more only costs memory (about 250 bytes each).
 _SAMPLES_PER_SPHERE = 20
-_SAMPLES_MIN, _SAMPLES_MAX = 200_000, 4_000_000
+_SAMPLES_MIN, _SAMPLES_MAX = 200_000, 1_000_000
 
 
 @dataclass(frozen=True)
