@@ -183,3 +183,21 @@ def test_plugs_only_in_a_packing_that_has_come_apart():
     # the same overlaps in a packing whose contacts span it: jammed, no plug
     system = OverlapSystem(x, np.full(len(x), 0.1055), np.zeros((0, 3)), np.zeros(0), 0.3)
     assert system.plugs(TOL) is None
+
+
+def test_linked_cell_pairs_match_a_kd_tree():
+    from scipy.spatial import cKDTree
+
+    from packmesh import kernels
+
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-1.0, 2.0, (2000, 3)) * [1.0, 0.2, 3.0]  # a flat, tall box: uneven cell counts
+    b = rng.uniform(-1.0, 2.0, (700, 3))
+    cutoff = 0.15
+    i, j = kernels.grid_pairs(np.ascontiguousarray(x.T), None, cutoff)
+    found = {tuple(sorted(p)) for p in zip(i.tolist(), j.tolist())}
+    assert len(found) == len(i)  # each pair once
+    assert found == set(map(tuple, cKDTree(x).query_pairs(cutoff, output_type="ndarray").tolist()))
+    i, j = kernels.grid_pairs(np.ascontiguousarray(x.T), np.ascontiguousarray(b.T), cutoff)
+    m = cKDTree(x).sparse_distance_matrix(cKDTree(b), cutoff, output_type="ndarray")
+    assert set(zip(i.tolist(), j.tolist())) == set(zip(m["i"].tolist(), m["j"].tolist()))
