@@ -128,15 +128,15 @@ def boundary_forces(
 @nb.njit(**_JIT)
 def _grid_pairs(
     P: np.ndarray, cell: np.ndarray, Q: np.ndarray, cell_start: np.ndarray, order: np.ndarray,
-    dims: np.ndarray, cutoff2: float, same: bool, fill: bool, start: np.ndarray, out_i: np.ndarray, out_j: np.ndarray,
-) -> None:
-    """The pair loop of :func:`grid_pairs`: counts (fill False, into start[a + 1]) or writes
-    (fill True, from start[a]) the pairs of every query point a."""
+    dims: np.ndarray, cutoff2: float, same: bool, out_i: np.ndarray, out_j: np.ndarray,
+) -> int:
+    """The pair loop of :func:`grid_pairs`: writes pairs while they fit in out_i / out_j and
+    returns how many there are in all."""
     n = P.shape[1]
+    capacity = out_i.shape[0]
     d1, d2 = dims[1], dims[2]
+    found = 0
     for a in range(n):
-        found = 0
-        pos = start[a] if fill else 0
         for ox in range(-1, 2):
             for oy in range(-1, 2):
                 # within one set, half of the columns suffice: the other half finds the pair
@@ -153,24 +153,26 @@ def _grid_pairs(
                     e1 = P[1, a] - Q[1, b]
                     e2 = P[2, a] - Q[2, b]
                     if e0 * e0 + e1 * e1 + e2 * e2 < cutoff2:
-                        if fill:
-                            out_i[pos] = a
-                            out_j[pos] = b
-                            pos += 1
+                        if found < capacity:
+                            out_i[found] = a
+                            out_j[found] = b
                         found += 1
-        if not fill:
-            start[a + 1] = found
+    return found
 
 
 # The grid never has more cells than this many per point (a coarser cell only adds candidates).
 _CELLS_PER_POINT = 8
 
 
-def grid_pairs(P: np.ndarray, Q: np.ndarray | None, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+def grid_pairs(
+    P: np.ndarray, Q: np.ndarray | None, cutoff: float, expect: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """All pairs closer than ``cutoff`` between the (3, n) points P and the (3, m) points Q, or
     within P (each pair once) when Q is None: linked cells of size >= ``cutoff``, the
     three cells along z of each of the 9 columns around a point being one contiguous range.
-    O(n + m). Returns int32 index arrays (i into P, j into Q or P), ordered by i."""
+    O(n + m). ``expect`` is a guess of the pair count (the last build's); one pass fills lists
+    of that size, a second runs only if they were too small. Returns int32 index arrays
+    (i into P, j into Q or P), ordered by i."""
     same = Q is None
     Q = P if Q is None else Q
     n = P.shape[1]
@@ -188,14 +190,14 @@ def grid_pairs(P: np.ndarray, Q: np.ndarray | None, cutoff: float) -> tuple[np.n
     cell_start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
     cell_start[1:] = np.cumsum(np.bincount(keys, minlength=int(np.prod(dims))))
     cp = cq if same else np.floor((P - lo[:, None]) / size).astype(np.int64)
-    start = np.zeros(n + 1, dtype=np.int64)
-    empty = np.zeros(0, np.int32)
-    _grid_pairs(P, cp, Q, cell_start, order, dims, cutoff * cutoff, same, False, start, empty, empty)
-    np.cumsum(start, out=start)
-    out_i = np.empty(start[-1], dtype=np.int32)
-    out_j = np.empty(start[-1], dtype=np.int32)
-    _grid_pairs(P, cp, Q, cell_start, order, dims, cutoff * cutoff, same, True, start, out_i, out_j)
-    return out_i, out_j
+    capacity = int(1.1 * expect) + 1024
+    while True:
+        out_i = np.empty(capacity, dtype=np.int32)
+        out_j = np.empty(capacity, dtype=np.int32)
+        found = _grid_pairs(P, cp, Q, cell_start, order, dims, cutoff * cutoff, same, out_i, out_j)
+        if found <= capacity:
+            return out_i[:found].copy(), out_j[:found].copy()
+        capacity = found
 
 
 @nb.njit(**_JIT)

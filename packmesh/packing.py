@@ -17,7 +17,7 @@ Two ways to relax between shrink steps, both driven by the same overlap kernel:
     settled, and bisects the radius once a step has overshot the jamming point.
 
 Neighbour lists are Verlet lists with a skin, rebuilt only when some sphere has moved (or
-grown) by more than half the skin; forces are accumulated with ``np.bincount``.
+grown) by more than half the skin; the pair loops are compiled (:mod:`packmesh.kernels`).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class PackingParameters:
     fire_bracket: float = 2.5e-4
     max_relax_per_shrink: int = 2000
     max_iterations: int = 200_000
-    skin: float = 0.3
+    skin: float = 0.5
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -172,6 +172,7 @@ class OverlapSystem:
         self.n_start = self.n
         self.skin_fraction = skin
         self.rebuilds = 0
+        self.i = self.j = self.bi = self.bj = np.zeros(0, dtype=np.int32)
         self._build()
 
     @property
@@ -180,11 +181,14 @@ class OverlapSystem:
         return self.X.T
 
     def _build(self) -> None:
-        self.skin = self.skin_fraction * float(self.r.max())
         rmax = float(self.r.max())
-        self.i, self.j = kernels.grid_pairs(self.X, None, 2.0 * rmax + self.skin)
+        self.rmax = rmax
+        self.skin = self.skin_fraction * rmax
+        self.i, self.j = kernels.grid_pairs(self.X, None, 2.0 * rmax + self.skin, len(self.i))
         if self.B.shape[1]:
-            self.bi, self.bj = kernels.grid_pairs(self.X, self.B, rmax + float(self.rb.max()) + self.skin)
+            self.bi, self.bj = kernels.grid_pairs(
+                self.X, self.B, rmax + float(self.rb.max()) + self.skin, len(self.bi)
+            )
         else:
             self.bi = self.bj = np.zeros(0, dtype=np.int32)
         self.X_ref = self.X.copy()
@@ -424,6 +428,12 @@ def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float |
     return molr
 
 
+# No single FIRE move is longer than this fraction of the radius (a quarter of the default
+# Verlet skin of 0.3 r, where it was first set; kept apart from the skin so that the skin only
+# trades rebuilds against pairs).
+_FIRE_STEP_CAP = 0.075
+
+
 class _Fire:
     """FIRE minimiser state (velocities, time step, mixing) that persists across shrink steps."""
 
@@ -457,8 +467,7 @@ class _Fire:
             self.alpha = self.ALPHA0
             system.X -= 0.5 * self.dt * self.v
             self.v[:] = 0.0
-        # a quarter of the Verlet skin caps any single move
-        kernels.fire_move(system.X, self.v, f, self.dt, self.alpha, 0.25 * system.skin)
+        kernels.fire_move(system.X, self.v, f, self.dt, self.alpha, _FIRE_STEP_CAP * system.rmax)
 
 
 def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) -> float:
