@@ -18,7 +18,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from .errors import OutputError
+from .errors import InputError, OutputError
 
 FIELDS = ("points", "radius", "kind", "normal", "surface_tag", "physical_tag")
 # Optional .npz members that carry the container, so that ``packmesh tetra`` and ``packmesh
@@ -166,3 +166,21 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     ``CONTAINER_FIELDS`` when the file has them)."""
     with np.load(path, allow_pickle=False) as data:
         return {name: data[name] for name in FIELDS + CONTAINER_FIELDS if name in data.files}
+
+
+def read_packing(path: str | Path) -> dict[str, np.ndarray]:
+    """:func:`read_npz` of a file that must be a packing; InputError naming the file and the
+    problem otherwise (wrong suffix, missing, unreadable, or without nodes)."""
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        raise InputError(f"{path}: a packing file is a .npz written by packmesh pack")
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        cloud = read_npz(path)
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{path}: not a readable .npz file") from exc
+    missing = [k for k in ("points", "kind", "radius") if k not in cloud]
+    if missing:
+        raise InputError(f"{path}: not a packing file: missing {', '.join(missing)}")
+    return cloud

@@ -159,8 +159,8 @@ class OverlapSystem:
         nb: np.ndarray | None = None,
         inside: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
-        # Coordinates are stored as (3, n) rows: gathers of 1-D rows are several times faster
-        # than fancy indexing of (n, 3) arrays, and the kernel is all gathers.
+        # Coordinates are stored as (3, n) rows, the layout of the compiled kernels; the NumPy
+        # gathers of the rare checks (trapped, plugs) are also faster on 1-D rows.
         self.X = np.ascontiguousarray(np.asarray(x, dtype=np.float64).T)
         self.r = np.ascontiguousarray(r, dtype=np.float64)
         self.B = np.ascontiguousarray(np.asarray(b, dtype=np.float64).reshape(-1, 3).T)
@@ -388,16 +388,16 @@ class _Run:
 # A cluster of overlapping spheres with less than this share of all does not span the packing;
 # if it still holds an overlap above tolerance it is a plug (OverlapSystem.plugs).
 _PLUG_SHARE = 0.5
-# At most this share of the spheres is removed as trapped; beyond it the container is too thin
-# for the sphere size as a whole, and the run is left to report itself unconverged.
-_MAX_TRAPPED_SHARE = 0.02
+# At most this share of the spheres is removed as trapped or as plugs; beyond it the container
+# is too thin for the sphere size as a whole, and the run is left to report itself unconverged.
+_MAX_REMOVED_SHARE = 0.02
 
 
 def _remove(system: OverlapSystem, run: _Run, idx: np.ndarray | None) -> bool:
-    """Remove the spheres ``idx`` unless none are given or more than ``_MAX_TRAPPED_SHARE``
+    """Remove the spheres ``idx`` unless none are given or more than ``_MAX_REMOVED_SHARE``
     of the start count would be gone; True if removed."""
     n0 = system.n_start
-    if idx is None or len(idx) == 0 or n0 - system.n + len(idx) > _MAX_TRAPPED_SHARE * n0:
+    if idx is None or len(idx) == 0 or n0 - system.n + len(idx) > _MAX_REMOVED_SHARE * n0:
         return False
     keep = system.drop(idx)
     if run.fire is not None:

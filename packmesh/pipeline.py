@@ -235,9 +235,8 @@ def pack(
     result = relax_and_shrink(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal
     )
-    t = lap("packing", t)
-    del seconds["packing"]
     seconds.update({k: round(v, 4) for k, v in result.phase_seconds.items()})
+    t = time.perf_counter()
 
     x, r = result.positions, result.radius
     n_requested, n = n, len(x)

@@ -26,7 +26,6 @@ to 2 r as a subset allows.
 from __future__ import annotations
 
 import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -329,18 +328,7 @@ def thin_cloud(
 
 def load_packing(path: str | Path) -> tuple[dict[str, np.ndarray], Container]:
     """A packing ``.npz`` and its container; InputError naming the file when it is not one."""
-    path = Path(path)
-    if path.suffix.lower() != ".npz":
-        raise InputError(f"{path}: a packing file is a .npz written by packmesh pack")
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    try:
-        cloud = export.read_npz(path)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{path}: not a readable .npz file") from exc
-    missing = [k for k in ("points", "kind", "radius") if k not in cloud]
-    if missing:
-        raise InputError(f"{path}: not a packing file: missing {', '.join(missing)}")
+    cloud = export.read_packing(path)
     return cloud, geometry.from_arrays(path, cloud)
 
 

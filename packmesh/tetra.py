@@ -429,15 +429,7 @@ def _source_arrays(source) -> tuple[str, dict[str, np.ndarray]]:
     if isinstance(source, dict):
         return "packing", source
     if isinstance(source, str | Path):
-        path = Path(source)
-        if path.suffix.lower() != ".npz":
-            raise InputError(f"{path}: tetra reads a packing .npz file (written by packmesh pack -o X.npz)")
-        if not path.is_file():
-            raise InputError(f"{path}: no such file")
-        try:
-            return str(path), export.read_npz(path)
-        except (OSError, ValueError, KeyError) as exc:
-            raise InputError(f"{path}: not a readable packing file ({exc})") from exc
+        return str(source), export.read_packing(source)
     arrays = source.cloud()
     arrays.update(source.container_arrays())
     return str(source.container.source), arrays
