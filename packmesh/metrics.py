@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
 from .geometry import Container
 
 
@@ -34,23 +35,17 @@ class Lattice:
         return cls(pts, container.volume / max(len(pts), 1))
 
 
-def covered(
-    points: np.ndarray, centres: np.ndarray, radius: np.ndarray, k: int = 4, chunk: int = 1_000_000
-) -> np.ndarray:
-    """(K,) bool: whether each point lies inside one of the spheres (its ``k`` nearest centres
-    checked), ``chunk`` points at a time to bound the temporaries."""
-    if len(centres) == 0:
-        return np.zeros(len(points), dtype=bool)
-    k = min(k, len(centres))
-    tree = cKDTree(centres)
-    out = np.empty(len(points), dtype=bool)
+def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: int = 1_000_000) -> np.ndarray:
+    """(K,) bool: whether each of the (K, 3) points lies inside one of the spheres (centres
+    (m, 3), radius (m,)): linked cells of the largest radius, ``chunk`` points at a time to
+    bound the temporaries."""
+    out = np.zeros(len(points), dtype=bool)
+    if len(centres) == 0 or len(points) == 0:
+        return out
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(centres),))
+    grid = kernels.CellGrid(np.ascontiguousarray(np.asarray(centres, dtype=np.float64).T), float(radius.max()))
     for lo in range(0, len(points), chunk):
-        p = points[lo : lo + chunk]
-        d, j = tree.query(p, k=k, distance_upper_bound=float(radius.max()))
-        d, j = d.reshape(len(p), k), j.reshape(len(p), k)
-        ok = j < len(centres)
-        rj = np.where(ok, radius[np.minimum(j, len(centres) - 1)], 0.0)
-        out[lo : lo + chunk] = np.any(ok & (d < rj), axis=1)
+        out[lo : lo + chunk] = grid.covers(np.ascontiguousarray(points[lo : lo + chunk].T, dtype=np.float64), radius)
     return out
 
 
@@ -85,7 +80,7 @@ def bulk_density(
     region volume).
     """
     reach = diameters * 2.0 * float(radius.mean())
-    far = wall_distance(lattice.points, boundary_points, upper=1.01 * reach) > reach
+    far = ~covered(lattice.points, boundary_points, np.full(len(boundary_points), reach))
     region = lattice.points[far]
     volume = float(len(region) * lattice.weight)
     if len(region) < min_samples:

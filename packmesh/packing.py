@@ -173,6 +173,7 @@ class OverlapSystem:
         self.skin_fraction = skin
         self.rebuilds = 0
         self.i = self.j = self.bi = self.bj = np.zeros(0, dtype=np.int32)
+        self._bgrid: kernels.CellGrid | None = None
         self._build()
 
     @property
@@ -186,23 +187,32 @@ class OverlapSystem:
         self.skin = self.skin_fraction * rmax
         self.i, self.j = kernels.grid_pairs(self.X, None, 2.0 * rmax + self.skin, len(self.i))
         if self.B.shape[1]:
-            self.bi, self.bj = kernels.grid_pairs(
-                self.X, self.B, rmax + float(self.rb.max()) + self.skin, len(self.bi)
-            )
+            cutoff = rmax + float(self.rb.max()) + self.skin
+            # the boundary spheres never move: their cells are sorted once, and again only
+            # when the cutoff has outgrown the cells (pre-expansion) or shrunk well below them
+            if self._bgrid is None or not 0.8 * self._bgrid.size <= cutoff <= self._bgrid.size:
+                self._bgrid = kernels.CellGrid(self.B, cutoff)
+            self.bi, self.bj = self._bgrid.pairs(self.X, cutoff, len(self.bi))
         else:
             self.bi = self.bj = np.zeros(0, dtype=np.int32)
         self.X_ref = self.X.copy()
         self.r_ref = self.r.copy()
         self.rebuilds += 1
 
+    def slack(self) -> float:
+        """How far two spheres may still move, together, before a pair missing from the lists
+        could overlap: the skin less twice the largest growth since the last build."""
+        return self.skin - 2.0 * max(float(np.max(self.r - self.r_ref)), 0.0)
+
     def refresh(self) -> None:
-        """Rebuild the neighbour lists if any sphere moved or grew by more than half the skin."""
+        """Rebuild the neighbour lists if the two spheres that moved farthest since the last
+        build have used up the slack."""
         if self.n == 0:
             return
         d = self.X - self.X_ref
-        moved = math.sqrt(float(np.max(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])))
-        grown = float(np.max(self.r - self.r_ref))
-        if 2.0 * (moved + max(grown, 0.0)) > self.skin:
+        moved = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        far = np.partition(moved, self.n - 2)[-2:] if self.n > 1 else moved
+        if float(far.sum()) >= self.slack():
             self._build()
 
     def _boundary_geometry(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
@@ -213,13 +223,26 @@ class OverlapSystem:
         d2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
         return dx, d2, np.take(self.r, i) + np.take(self.rb, j)
 
-    def _escaped(self) -> np.ndarray:
-        """(n,) bool: spheres whose centre is outside the container. Only centres behind the
-        tangent plane of a boundary sphere of their list can be, so only those are tested."""
+    def behind(self) -> np.ndarray:
+        """Indices of the spheres whose centre is behind the tangent plane of a boundary sphere
+        of their list: the only ones that can be outside the container (a centre outside is
+        pushed out of its boundary spheres only to touching, so it stays in their lists)."""
+        if self.NB is None or len(self.bi) == 0:
+            return np.zeros(0, dtype=np.intp)
         flag = np.zeros(self.n, dtype=np.bool_)
-        if self.NB is not None and kernels.behind_wall(self.X, self.B, self.NB, self.bi, self.bj, flag):
-            cand = np.flatnonzero(flag)
-            flag[cand[self.inside(self.X[:, cand].T)]] = False
+        if not kernels.behind_wall(self.X, self.B, self.NB, self.bi, self.bj, flag):
+            return np.zeros(0, dtype=np.intp)
+        return np.flatnonzero(flag)
+
+    def outside(self) -> np.ndarray:
+        """Indices of the spheres whose centre is outside the container."""
+        cand = self.behind()
+        return cand[~self.inside(self.X[:, cand].T)] if len(cand) else cand
+
+    def _escaped(self) -> np.ndarray:
+        """(n,) bool: spheres whose centre is outside the container."""
+        flag = np.zeros(self.n, dtype=np.bool_)
+        flag[self.outside()] = True
         return flag
 
     def trapped(self, molr: float) -> np.ndarray:
@@ -331,17 +354,20 @@ class _WallGuard:
         self.returns = 0
 
     def check(self, system: OverlapSystem, velocities: np.ndarray | None, everyone: bool = False) -> None:
-        cand = np.arange(system.n) if everyone else np.unique(system.bi)
-        if len(cand) == 0:
-            return
-        ok = self.inside(system.x[cand])
-        out = cand[~ok]
+        """Put back the escaped spheres; every other position becomes the new safe one. Only
+        the spheres behind the wall (:meth:`OverlapSystem.behind`) are tested, or
+        ``everyone``."""
+        if everyone:
+            cand = np.arange(system.n)
+            out = cand[~self.inside(system.x)]
+        else:
+            out = system.outside()
         if len(out):
             system.X[:, out] = self.safe[:, out]
             if velocities is not None:
                 velocities[:, out] = 0.0
             self.returns += len(out)
-        self.safe[:, cand[ok]] = system.X[:, cand[ok]]
+        self.safe[:] = system.X
 
 
 class _Run:
@@ -365,11 +391,18 @@ class _Run:
         self.phase = ""
 
     def tick(self, system: OverlapSystem, molr: float) -> None:
-        self.iterations += 1
-        self.phase_iterations[self.phase] = self.phase_iterations.get(self.phase, 0) + 1
-        if self.guard is not None and self.iterations % self.guard.every == 0:
+        self.advance(system, 1, molr)
+
+    def advance(self, system: OverlapSystem, steps: int, molr: float) -> None:
+        """Count ``steps`` iterations that ended with ``molr``: the wall guard runs and the
+        history and progress are recorded whenever the count passes a multiple of their
+        periods."""
+        before = self.iterations
+        self.iterations += steps
+        self.phase_iterations[self.phase] = self.phase_iterations.get(self.phase, 0) + steps
+        if self.guard is not None and self.iterations // self.guard.every > before // self.guard.every:
             self.guard.check(system, self.velocities)
-        if self.iterations % 50 == 0:
+        if self.iterations // 50 > before // 50:
             dens = system.density(self.region_volume)
             self.history.append((self.iterations, molr, dens))
             if self.progress is not None:
@@ -444,49 +477,53 @@ class _Fire:
     DT_START = 0.1
     N_MIN = 5
     F_INC, F_DEC, ALPHA0, F_ALPHA = 1.1, 0.5, 0.1, 0.99
+    CONSTS = np.array([DT_MAX, N_MIN, F_INC, F_DEC, ALPHA0, F_ALPHA])
 
     def __init__(self, n: int):
         self.v = np.zeros((3, n))
+        self.state = np.zeros(3)  # dt, alpha, positive steps: kernels.fire_chunk's state
         self.reset()
 
     def reset(self) -> None:
         self.v[:] = 0.0
-        self.dt = self.DT_START
-        self.alpha = self.ALPHA0
-        self.positive = 0
+        self.state[:] = (self.DT_START, self.ALPHA0, 0.0)
 
-    def step(self, system: OverlapSystem, f: np.ndarray) -> None:
-        if kernels.fire_power(f, self.v) > 0.0:
-            self.positive += 1
-            if self.positive > self.N_MIN:
-                self.dt = min(self.dt * self.F_INC, self.DT_MAX)
-                self.alpha *= self.F_ALPHA
-        else:
-            self.positive = 0
-            self.dt *= self.F_DEC
-            self.alpha = self.ALPHA0
-            system.X -= 0.5 * self.dt * self.v
-            self.v[:] = 0.0
-        kernels.fire_move(system.X, self.v, f, self.dt, self.alpha, _FIRE_STEP_CAP * system.rmax)
+
+# Iterations per compiled FIRE call: the Python work between calls (escape test, wall guard,
+# progress) runs this often; the guard's period is a multiple of it.
+_FIRE_CHUNK = 10
 
 
 def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) -> float:
     """FIRE on the overlap energy until the largest force is small against the largest
-    overlap (or molr < molr_tol, or ``max_iter``). Returns the last molr."""
+    overlap (or molr < molr_tol, or ``max_iter``). Returns the last molr.
+
+    The iterations run in :func:`packmesh.kernels.fire_chunk`, a chunk at a time; between
+    chunks the lists are rebuilt if needed and the centres outside the container found
+    (they are pushed back along the wall normals during the next chunk).
+    """
+    p = run.p
+    force_tol = p.fire_force_tol * 2.0 * float(system.r.mean())
+    nb = system.NB if system.NB is not None else _NO_NORMALS
+    left = max_iter
     molr = 0.0
-    rmean = float(system.r.mean())
-    for _ in range(max_iter):
+    work = np.empty_like(system.X)
+    while left > 0:
         system.refresh()
-        f, _, molr, _ = system.forces()
-        if molr < run.p.molr_tol:
+        escaped = system._escaped()
+        steps = min(left, _FIRE_CHUNK - run.iterations % _FIRE_CHUNK)
+        code, done, molr = kernels.fire_chunk(
+            system.X, fire.v, work, system.r, system.i, system.j, system.B, system.rb, nb,
+            system.bi, system.bj, escaped, system.X_ref, system.slack(), fire.state, _Fire.CONSTS,
+            steps, p.molr_tol, force_tol, _FIRE_STEP_CAP * system.rmax,
+        )
+        left -= done
+        if done:
+            run.advance(system, done, molr)
+        if code in (kernels.CHUNK_RELAXED, kernels.CHUNK_SETTLED) or run.exhausted:
             return molr
-        fmax = math.sqrt(float(np.max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])))
-        if fmax < run.p.fire_force_tol * molr * 2.0 * rmean:
-            return molr
-        fire.step(system, f)
-        run.tick(system, molr)
-        if run.exhausted:
-            break
+        if code == kernels.CHUNK_REBUILD:
+            system._build()
     return molr
 
 
