@@ -137,6 +137,12 @@ def main(argv: list[str] | None = None) -> dict:
     head = (f"{'n':>8}{'nodes':>9}{'total s':>9}{'mesh':>7}{'seed':>7}{'pre':>7}{'shrink':>8}{'metric':>7}"
             f"{'export':>7}{'iters':>7}{'ms/it':>7}{'MB':>7}{'B/sph':>7}{'dens':>7}{'Z':>6}"
             f"{'gmsh s':>8}{'gmsh MB':>8}{'ratio':>7}")
+    # numba compiles the kernels on the first run after an install or a change and caches
+    # them; a small run first keeps that one-off cost out of the measured rows
+    t0 = time.perf_counter()
+    _run_worker(["pack", "300", str(args.seed), str(tmp)])
+    warmup = time.perf_counter() - t0
+    print(f"warm-up run (n = 300, compiles the kernels if not cached): {warmup:.1f} s")
     print(head)
     for n in sizes:
         row = _run_worker(["pack", str(n), str(args.seed), str(tmp)])
@@ -162,6 +168,7 @@ def main(argv: list[str] | None = None) -> dict:
     tmp.unlink(missing_ok=True)
     growth = [b["seconds"] / a["seconds"] * (a["n"] / b["n"]) for a, b in zip(rows, rows[1:])]
     summary = {
+        "warmup_seconds": warmup,
         "rows": rows,
         "exponent": fit_exponent([r["n"] for r in rows], [r["seconds"] for r in rows]),
         "gmsh_exponent": fit_exponent([r["n"] for r in rows if "gmsh_seconds" in r],

@@ -298,7 +298,7 @@ def grid_pairs(
 
 
 @nb.njit(**_JIT)
-def _internal_pull(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray) -> float:
+def internal_pull(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray) -> float:
     """Add the overlap forces of internal pairs to F (3, n); returns the largest
     w = (ri + rj) / d - 1 (overlap over distance; the overlap rate is w / (1 + w)).
 
@@ -326,7 +326,7 @@ def _internal_pull(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F
 
 
 @nb.njit(**_JIT)
-def _boundary_pull(
+def boundary_pull(
     X: np.ndarray, r: np.ndarray, B: np.ndarray, rb: np.ndarray, NB: np.ndarray,
     i: np.ndarray, j: np.ndarray, escaped: np.ndarray, F: np.ndarray,
 ) -> tuple[float, float]:
@@ -408,8 +408,8 @@ def fire_chunk(
         if np.sqrt(far1) + np.sqrt(far2) >= reach:
             code = CHUNK_REBUILD
             break
-        w = _internal_pull(X, r, i, j, F)
-        w_b, molr_out = _boundary_pull(X, r, B, rb, NB, bi, bj, escaped, F)
+        w = internal_pull(X, r, i, j, F)
+        w_b, molr_out = boundary_pull(X, r, B, rb, NB, bi, bj, escaped, F)
         w = max(w, w_b)
         molr = max(w / (1.0 + w), molr_out)
         if molr < molr_tol:

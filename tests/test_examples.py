@@ -30,6 +30,7 @@ def test_benchmark_quick(tmp_path, capsys):
         # gmsh's mesh has about the same number of nodes as the packing
         assert abs(r["gmsh_nodes"] / r["nodes"] - 1) < 0.15 and r["gmsh_seconds"] > 0
         assert r["ratio_to_gmsh"] == pytest.approx(r["seconds"] / r["gmsh_seconds"])
+    assert summary["warmup_seconds"] > 0
     assert math.isfinite(summary["exponent"]) and json.loads(out.read_text()) == json.loads(json.dumps(summary))
     assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
     table = capsys.readouterr().out

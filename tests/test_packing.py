@@ -169,6 +169,18 @@ def test_force_kernel_matches_pairwise_sums():
     assert molr == pytest.approx(m_ref, rel=1e-12) and energy == pytest.approx(e_ref, rel=1e-12)
     assert count[:2].min() > 0 and molr > 1.0  # the escaped centres are held at touching depth
 
+    # the branch-free kernels of the compiled FIRE loop give the same forces and molr
+    from packmesh import kernels
+
+    pull = np.zeros((3, system.n))
+    w = kernels.internal_pull(system.X, system.r, system.i, system.j, pull)
+    w_b, molr_out = kernels.boundary_pull(
+        system.X, system.r, system.B, system.rb, system.NB, system.bi, system.bj, system._escaped(), pull
+    )
+    assert np.allclose(pull.T, f_ref, rtol=1e-12, atol=1e-14)
+    w = max(w, w_b)
+    assert max(w / (1.0 + w), molr_out) == pytest.approx(m_ref, rel=1e-12)
+
 
 def test_plugs_only_in_a_packing_that_has_come_apart():
     # a simple cubic grid of spheres just apart, except a compressed row of three in a corner
