@@ -163,11 +163,11 @@ def _sort_cells(c: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray
 @nb.njit(**_JIT)
 def _grid_pairs(
     P: np.ndarray, cell: np.ndarray, Qs: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
-    dims: np.ndarray, cutoff2: float, same: bool, out_i: np.ndarray, out_j: np.ndarray,
+    dims: np.ndarray, cutoff2: float, out_i: np.ndarray, out_j: np.ndarray,
 ) -> int:
-    """The pair loop of :meth:`CellGrid.pairs`: Qs is the grid's points in cell order, so the
-    candidates of a cell range are read contiguously. Writes pairs while they fit in out_i /
-    out_j and returns how many there are in all."""
+    """The pair loop of :meth:`CellGrid.pairs` between other points P and the grid: Qs is the
+    grid's points in cell order, so the candidates of a cell range are read contiguously.
+    Writes pairs while they fit in out_i / out_j and returns how many there are in all."""
     n = P.shape[1]
     last = out_i.shape[0] - 1
     d1, d2 = dims[1], dims[2]
@@ -176,24 +176,50 @@ def _grid_pairs(
         pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
         for ox in range(-1, 2):
             for oy in range(-1, 2):
-                # within one set, half of the columns suffice: the other half finds the pair
-                # from b's side; in a's own column the index order decides
-                if same and (ox < 0 or (ox == 0 and oy < 0)):
-                    continue
-                own = same and ox == 0 and oy == 0
                 base = ((cell[0, a] + ox) * d1 + (cell[1, a] + oy)) * d2 + cell[2, a]
                 for t in range(cell_start[base - 1], cell_start[base + 2]):
                     e0 = pa0 - Qs[0, t]
                     e1 = pa1 - Qs[1, t]
                     e2 = pa2 - Qs[2, t]
-                    b = order[t]
                     # branch-free: every candidate is written, and kept by advancing found
                     # (about half are in range, a branch on it would be mispredicted often)
-                    hit = (e0 * e0 + e1 * e1 + e2 * e2 < cutoff2) and (not own or b > a)
                     slot = min(found, last)
                     out_i[slot] = a
-                    out_j[slot] = b
-                    found += hit
+                    out_j[slot] = order[t]
+                    found += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
+    return found
+
+
+@nb.njit(**_JIT)
+def _self_pairs(
+    Qs: np.ndarray, order: np.ndarray, cell_start: np.ndarray, dims: np.ndarray, cutoff2: float,
+    out_i: np.ndarray, out_j: np.ndarray,
+) -> int:
+    """The pairs within the grid's own points, each once, visited in cell order: each point
+    against the rest of its own column (from the next point on) and the 4 columns ahead of
+    it, so that both ends of every candidate are read from the sorted copy Qs. Writes
+    original indices (order[.]); branch-free like :func:`_grid_pairs`."""
+    d1, d2 = dims[1], dims[2]
+    last = out_i.shape[0] - 1
+    found = 0
+    for c in range(dims[0] * d1 * d2):
+        for a in range(cell_start[c], cell_start[c + 1]):
+            pa0, pa1, pa2 = Qs[0, a], Qs[1, a], Qs[2, a]
+            ia = order[a]
+            for col in range(5):
+                # own column, then (0, +1) and (+1, -1..+1) in (x, y): all later in the order
+                ox = 0 if col < 2 else 1
+                oy = col if col < 2 else col - 3
+                base = c + (ox * d1 + oy) * d2
+                first = a + 1 if col == 0 else cell_start[base - 1]
+                for t in range(first, cell_start[base + 2]):
+                    e0 = pa0 - Qs[0, t]
+                    e1 = pa1 - Qs[1, t]
+                    e2 = pa2 - Qs[2, t]
+                    slot = min(found, last)
+                    out_i[slot] = ia
+                    out_j[slot] = order[t]
+                    found += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
     return found
 
 
@@ -222,19 +248,22 @@ class CellGrid:
         self, P: np.ndarray, cutoff: float, expect: int = 0, same: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pairs (i into P, j into Q) closer than ``cutoff`` <= size, ordered by i; with
-        ``same`` P is Q and each pair is given once (i < j). ``expect`` guesses the count
+        ``same`` P is Q and each pair is given once, in cell order. ``expect`` guesses the count
         (the last build's): one pass fills lists of that size, a second runs only if they
         were too small. Returns int32 arrays."""
         if cutoff > self.size:
             raise ValueError("cutoff larger than the cell size")
         if P.shape[1] == 0 or self.Qs.shape[1] == 0:
             return np.zeros(0, np.int32), np.zeros(0, np.int32)
-        cp = _cells(P, self.lo, self.size, self.dims)
+        cp = None if same else _cells(P, self.lo, self.size, self.dims)
         capacity = int(1.1 * expect) + 1024
         while True:
             out_i = np.empty(capacity, dtype=np.int32)
             out_j = np.empty(capacity, dtype=np.int32)
-            found = _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, same, out_i, out_j)
+            if cp is None:
+                found = _self_pairs(self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j)
+            else:
+                found = _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j)
             if found < capacity:  # the last slot is scratch while the lists overflow
                 return out_i[:found].copy(), out_j[:found].copy()
             capacity = found + 1
@@ -285,7 +314,8 @@ def grid_pairs(
     """All pairs closer than ``cutoff`` between the (3, n) points P and the (3, m) points Q, or
     within P (each pair once) when Q is None: linked cells of size >= ``cutoff``, the
     three cells along z of each of the 9 columns around a point being one contiguous range.
-    O(n + m). Returns int32 index arrays (i into P, j into Q or P), ordered by i."""
+    O(n + m). Returns int32 index arrays (i into P, j into Q or P), ordered by i between two
+    sets and in cell order within one."""
     if Q is None:
         if P.shape[1] == 0:
             return np.zeros(0, np.int32), np.zeros(0, np.int32)
