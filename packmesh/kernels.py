@@ -243,6 +243,61 @@ def _by_first(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
     return si, sj
 
 
+@nb.njit(**_JIT)
+def _spread3(v: np.uint64) -> np.uint64:
+    """The low 21 bits of v spread to every third bit (bit k to bit 3k)."""
+    v &= np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
+
+
+@nb.njit(**_JIT)
+def morton_keys(P: np.ndarray, size: float) -> np.ndarray:
+    """(n,) z-order (Morton) keys of the cells of edge ``size`` holding the (3, n) points P:
+    points close in space get close keys."""
+    n = P.shape[1]
+    lo0, lo1, lo2 = P[0].min(), P[1].min(), P[2].min()
+    key = np.empty(n, dtype=np.uint64)
+    for a in range(n):
+        c0 = np.uint64(int((P[0, a] - lo0) / size))
+        c1 = np.uint64(int((P[1, a] - lo1) / size))
+        c2 = np.uint64(int((P[2, a] - lo2) / size))
+        key[a] = _spread3(c0) | (_spread3(c1) << np.uint64(1)) | (_spread3(c2) << np.uint64(2))
+    return key
+
+
+@nb.njit(**_JIT)
+def morton_order(P: np.ndarray, size: float) -> np.ndarray:
+    """(n,) the order of the (3, n) points P along the z-order curve of cells of edge
+    ``size`` (stable): an LSD radix sort of :func:`morton_keys`, 11 bits a pass."""
+    key = morton_keys(P, size)
+    n = key.shape[0]
+    order = np.arange(n)
+    if n < 2:
+        return order
+    top = key.max()
+    spare = np.empty_like(order)
+    shift = np.uint64(0)
+    mask = np.uint64(2047)
+    while shift < np.uint64(64) and (top >> shift) > np.uint64(0):
+        count = np.zeros(2049, dtype=np.int64)
+        for a in range(n):
+            count[((key[order[a]] >> shift) & mask) + np.uint64(1)] += 1
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for a in range(n):
+            d = (key[order[a]] >> shift) & mask
+            spare[count[d]] = order[a]
+            count[d] += 1
+        order, spare = spare, order
+        shift += np.uint64(11)
+    return order
+
+
 # The grid never has more cells than this many per point (a coarser cell only adds candidates).
 _CELLS_PER_POINT = 8
 
@@ -440,9 +495,10 @@ def fire_chunk(
     molr = 0.0
     done = 0
     code = CHUNK_DONE
-    # Three passes over the spheres per iteration besides the pair loops: sums (power, |V|^2,
-    # |F|^2, largest force), the velocity update, the move (which also measures the distance
-    # from X_ref and clears F for the next forces).
+    # Two passes over the spheres per iteration besides the pair loops: sums (power, |V|^2,
+    # |F|^2, largest force), then the velocity update and move (which also measures the
+    # distance from X_ref and clears F for the next forces): at a million spheres the arrays
+    # are far larger than the caches and each pass costs about as much as a tenth of the pairs.
     far1 = 0.0  # the two largest squared distances from X_ref
     far2 = 0.0
     for a in range(n):
@@ -500,20 +556,22 @@ def fire_chunk(
         vn = vv + 2.0 * dt * power + dt * dt * ff
         mix = alpha * np.sqrt(vn / ff) if ff > 0.0 else 0.0
         keep = 1.0 - alpha if ff > 0.0 else 1.0
+        # velocity update and move in one pass, with the full step dt; in the rare step whose
+        # largest move exceeds the cap, a second pass takes the excess back
         big = 0.0
-        for a in range(n):
-            for k in range(3):
-                v = keep * (V[k, a] + dt * F[k, a]) + mix * F[k, a]
-                V[k, a] = v
-                big = max(big, abs(v))
-        big *= dt
-        scale = dt * min(1.0, cap / big) if big > 0.0 else dt
         far1 = 0.0
         far2 = 0.0
         for a in range(n):
-            x0 = X[0, a] + scale * V[0, a]
-            x1 = X[1, a] + scale * V[1, a]
-            x2 = X[2, a] + scale * V[2, a]
+            v0 = keep * (V[0, a] + dt * F[0, a]) + mix * F[0, a]
+            v1 = keep * (V[1, a] + dt * F[1, a]) + mix * F[1, a]
+            v2 = keep * (V[2, a] + dt * F[2, a]) + mix * F[2, a]
+            V[0, a] = v0
+            V[1, a] = v1
+            V[2, a] = v2
+            big = max(big, abs(v0), abs(v1), abs(v2))
+            x0 = X[0, a] + dt * v0
+            x1 = X[1, a] + dt * v1
+            x2 = X[2, a] + dt * v2
             X[0, a] = x0
             X[1, a] = x1
             X[2, a] = x2
@@ -526,6 +584,23 @@ def fire_chunk(
             F[0, a] = 0.0
             F[1, a] = 0.0
             F[2, a] = 0.0
+        if big * dt > cap:
+            back = dt - cap / big
+            far1 = 0.0
+            far2 = 0.0
+            for a in range(n):
+                x0 = X[0, a] - back * V[0, a]
+                x1 = X[1, a] - back * V[1, a]
+                x2 = X[2, a] - back * V[2, a]
+                X[0, a] = x0
+                X[1, a] = x1
+                X[2, a] = x2
+                e0 = x0 - X_ref[0, a]
+                e1 = x1 - X_ref[1, a]
+                e2 = x2 - X_ref[2, a]
+                e = e0 * e0 + e1 * e1 + e2 * e2
+                if e > far2:
+                    far1, far2 = max(far1, e), min(far1, e)
         done += 1
     state[0], state[1], state[2] = dt, alpha, positive
     return code, done, molr

@@ -204,16 +204,30 @@ class OverlapSystem:
         could overlap: the skin less twice the largest growth since the last build."""
         return self.skin - 2.0 * max(float(np.max(self.r - self.r_ref)), 0.0)
 
-    def refresh(self) -> None:
-        """Rebuild the neighbour lists if the two spheres that moved farthest since the last
-        build have used up the slack."""
+    def stale(self) -> bool:
+        """Whether the two spheres that moved farthest since the last build have used up the
+        slack (the lists must be rebuilt)."""
         if self.n == 0:
-            return
+            return False
         d = self.X - self.X_ref
         moved = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         far = np.partition(moved, self.n - 2)[-2:] if self.n > 1 else moved
-        if float(far.sum()) >= self.slack():
+        return float(far.sum()) >= self.slack()
+
+    def refresh(self) -> None:
+        """Rebuild the neighbour lists if they are stale."""
+        if self.stale():
             self._build()
+
+    def sort(self) -> np.ndarray:
+        """Reorder the spheres along a z-order curve (cells of two radii), so that neighbours
+        in space stay neighbours in memory as the packing rearranges; returns the (n,) order
+        applied (new position k holds old sphere order[k]). The lists need a rebuild."""
+        order = kernels.morton_order(self.X, 2.0 * float(self.r.max()))
+        self.X = np.ascontiguousarray(self.X[:, order])
+        self.r = self.r[order]
+        self.ids = self.ids[order]
+        return order
 
     def _boundary_geometry(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
         """Internal-boundary pairs of the Verlet list: offsets i - j (3 x (Q,)), squared
@@ -432,12 +446,31 @@ def _remove(system: OverlapSystem, run: _Run, idx: np.ndarray | None) -> bool:
     n0 = system.n_start
     if idx is None or len(idx) == 0 or n0 - system.n + len(idx) > _MAX_REMOVED_SHARE * n0:
         return False
-    keep = system.drop(idx)
-    if run.fire is not None:
-        run.fire.v = np.ascontiguousarray(run.fire.v[:, keep])
-    if run.guard is not None:
-        run.guard.safe = np.ascontiguousarray(run.guard.safe[:, keep])
+    _carry(run, system.drop(idx))
     return True
+
+
+def _carry(run: _Run, index: np.ndarray) -> None:
+    """Apply a selection or reordering of the spheres to the run's per-sphere state."""
+    if run.fire is not None:
+        run.fire.v = np.ascontiguousarray(run.fire.v[:, index])
+    if run.guard is not None:
+        run.guard.safe = np.ascontiguousarray(run.guard.safe[:, index])
+
+
+# Every this many list builds the spheres are first re-sorted in z-order (OverlapSystem.sort):
+# the seeds' order decays as the packing rearranges (on a million-sphere state of a real run,
+# re-sorting made the FIRE iteration 6 % faster); the sort costs a tenth of a build.
+_SORT_EVERY = 4
+
+
+def _refresh(system: OverlapSystem, run: _Run, due: bool = False) -> None:
+    """Rebuild the lists if they are stale (or ``due``), re-sorting the spheres now and then."""
+    if not (due or system.stale()):
+        return
+    if system.rebuilds % _SORT_EVERY == 0:
+        _carry(run, system.sort())
+    system._build()
 
 
 def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float | None) -> float:
@@ -449,7 +482,7 @@ def _paper_relax(system: OverlapSystem, run: _Run, max_iter: int, stall: float |
     prev = math.inf
     molr = 0.0
     for _ in range(max_iter):
-        system.refresh()
+        _refresh(system, run)
         f, count, molr, _ = system.forces()
         if molr < run.p.molr_tol:
             return molr
@@ -509,7 +542,7 @@ def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) ->
     molr = 0.0
     work = np.empty_like(system.X)
     while left > 0:
-        system.refresh()
+        _refresh(system, run)
         escaped = system._escaped()
         steps = min(left, _FIRE_CHUNK - run.iterations % _FIRE_CHUNK)
         code, done, molr = kernels.fire_chunk(
@@ -523,7 +556,7 @@ def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) ->
         if code in (kernels.CHUNK_RELAXED, kernels.CHUNK_SETTLED) or run.exhausted:
             return molr
         if code == kernels.CHUNK_REBUILD:
-            system._build()
+            _refresh(system, run, due=True)
     return molr
 
 
@@ -649,9 +682,10 @@ def relax_and_shrink(
     converged = molr < p.molr_tol
     if progress is not None:
         progress(run.phase, run.iterations, molr, system.density(region_volume))
+    back = np.argsort(system.ids)  # the spheres in their input order (less those removed)
     return EngineResult(
-        positions=np.ascontiguousarray(system.x),
-        radius=system.r,
+        positions=np.ascontiguousarray(system.x[back]),
+        radius=system.r[back],
         iterations=run.iterations,
         phase_iterations=run.phase_iterations,
         phase_seconds={"pre-expansion": t_expanded - t_phase, "shrinking": time.perf_counter() - t_expanded},

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import boundary as boundary_mod
-from . import export, geometry, metrics
+from . import export, geometry, kernels, metrics
 from .boundary import BoundarySpheres
 from .errors import GeometryError, InputError, ResourceError
 from .geometry import Container
@@ -151,18 +151,6 @@ def seed_points(
     return np.concatenate(out)[:n]
 
 
-def spatial_order(points: np.ndarray, size: float) -> np.ndarray:
-    """(n,) an ordering of the (n, 3) points by cells of ``size``, cells in z-order (Morton):
-    neighbours in space end up near each other in memory, which keeps the engine's pair loops
-    in cache at large n."""
-    cell = np.floor((points - points.min(axis=0)) / size).astype(np.uint64)
-    key = np.zeros(len(points), dtype=np.uint64)
-    for bit in range(21):
-        for k in range(3):
-            key |= ((cell[:, k] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + k)
-    return np.argsort(key, kind="stable")
-
-
 def resolve_count(container: Container, n: int | None, radius: float | None, phi: float) -> tuple[int, float]:
     """The sphere count and eq. 5 radius from either ``n`` or a target ``radius``."""
     if (n is None) == (radius is None):
@@ -230,7 +218,8 @@ def pack(
             "thinner than two of them; use a larger n"
         )
     x0 = seed_points(container, n, rng, walls)
-    x0 = x0[spatial_order(x0, 2.0 * r_est)]
+    # neighbours in space near each other in memory: the engine's pair loops stay in cache
+    x0 = x0[kernels.morton_order(np.ascontiguousarray(x0.T), 2.0 * r_est)]
     t = lap("seeding", t)
     result = relax_and_shrink(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal

@@ -213,3 +213,23 @@ def test_linked_cell_pairs_match_a_kd_tree():
     i, j = kernels.grid_pairs(np.ascontiguousarray(x.T), np.ascontiguousarray(b.T), cutoff)
     m = cKDTree(x).sparse_distance_matrix(cKDTree(b), cutoff, output_type="ndarray")
     assert set(zip(i.tolist(), j.tolist())) == set(zip(m["i"].tolist(), m["j"].tolist()))
+
+
+def test_z_order_resort_keeps_every_sphere_its_identity():
+    from packmesh import kernels
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.0, 1.0, (400, 3))
+    order = kernels.morton_order(np.ascontiguousarray(x.T), 0.1)
+    keys = kernels.morton_keys(np.ascontiguousarray(x.T), 0.1)
+    assert np.array_equal(order, np.argsort(keys, kind="stable"))
+    assert np.all(np.diff(keys[order].astype(np.int64)) >= 0)
+    # neighbours along the curve are close in space: far closer than random pairs
+    step = np.linalg.norm(np.diff(x[order], axis=0), axis=1)
+    assert np.median(step) < 0.5 * np.median(np.linalg.norm(x[1:] - x[:-1], axis=1))
+
+    system = OverlapSystem(x, np.full(400, 0.05), np.zeros((0, 3)), np.zeros(0), 0.3)
+    moved = system.sort()
+    assert np.array_equal(np.sort(moved), np.arange(400))
+    assert np.array_equal(system.x, x[system.ids]) and np.array_equal(system.ids, moved)
+    assert np.array_equal(system.x[np.argsort(system.ids)], x)
