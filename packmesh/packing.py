@@ -542,7 +542,8 @@ def _fire_relax(system: OverlapSystem, run: _Run, fire: _Fire, max_iter: int) ->
     molr = 0.0
     work = np.empty_like(system.X)
     while left > 0:
-        _refresh(system, run)
+        # no staleness test here: the chunk measures the displacements itself and returns
+        # CHUNK_REBUILD before its first iteration if the lists are stale
         escaped = system._escaped()
         steps = min(left, _FIRE_CHUNK - run.iterations % _FIRE_CHUNK)
         code, done, molr = kernels.fire_chunk(
@@ -565,7 +566,9 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
 
     From above, eq. 4 with ``fire_beta``. Once a shrink step has overshot (the minimum has
     molr < molr_tol, or overlaps that large only in plugs, see OverlapSystem.plugs), the
-    jamming radius is bracketed and the radius is bisected until the bracket is narrower than
+    jamming radius is bracketed and the radius is bisected (in log; a quarter of the way up
+    from the lower end while the upper end is a relaxation that ran into the cap) until the
+    bracket is narrower than
     ``fire_bracket``, so the accepted state (the lower end) sits within the contact tolerance
     of jamming. Plugs left there lose their most loaded sphere, round by round, until the
     overlaps are below molr_tol.
@@ -574,10 +577,13 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
     """
     p = run.p
     scale, lo, hi = 1.0, None, None
+    hi_capped = False
     steps = 0
     fire.reset()
     while True:
+        start = run.iterations
         molr = _fire_relax(system, run, fire, p.max_relax_per_shrink)
+        capped = run.iterations - start >= p.max_relax_per_shrink
         if run.exhausted or system.r.mean() < r_min:
             return molr, steps
         if molr >= p.molr_tol and _remove(system, run, system.trapped(molr)):
@@ -585,7 +591,7 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
             continue
         plugs = system.plugs(p.molr_tol) if molr >= p.molr_tol else None
         if molr >= p.molr_tol and plugs is None:
-            hi = scale
+            hi, hi_capped = scale, capped
             if lo is not None and hi / lo - 1.0 < p.fire_bracket:
                 # the bracket closed on a jammed state: the configuration has moved on from
                 # the one that was unjammed at lo, so bracket again from above
@@ -601,7 +607,11 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
                     return molr, steps
                 fire.reset()
                 continue
-            new = math.sqrt(lo * hi)
+            # an upper end whose relaxation ran into the cap (the first one, at the
+            # pre-expansion's pressure, always does) was still far from settled, and jamming is
+            # much nearer the lower end: a quarter of the bracket (in log) instead of half
+            # avoids the long relaxation of a state compressed a whole percent
+            new = lo * (hi / lo) ** 0.25 if hi_capped else math.sqrt(lo * hi)
         system.r *= new / scale
         scale = new
         steps += 1
