@@ -568,9 +568,8 @@ def _fire_jam(system: OverlapSystem, run: _Run, fire: _Fire, r_min: float) -> tu
     molr < molr_tol, or overlaps that large only in plugs, see OverlapSystem.plugs), the
     jamming radius is bracketed and the radius is bisected (in log; a quarter of the way up
     from the lower end while the upper end is a relaxation that ran into the cap) until the
-    bracket is narrower than
-    ``fire_bracket``, so the accepted state (the lower end) sits within the contact tolerance
-    of jamming. Plugs left there lose their most loaded sphere, round by round, until the
+    bracket is narrower than ``fire_bracket``, so the accepted state (the lower end) sits
+    within the contact tolerance of jamming. Plugs left there lose their most loaded sphere, round by round, until the
     overlaps are below molr_tol.
     Gives up (unconverged) if the mean radius falls below ``r_min``.
     Returns (molr, radius changes).
