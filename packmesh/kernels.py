@@ -274,11 +274,11 @@ def morton_keys(P: np.ndarray, size: float) -> np.ndarray:
 def morton_order(P: np.ndarray, size: float) -> np.ndarray:
     """(n,) the order of the (3, n) points P along the z-order curve of cells of edge
     ``size`` (stable): an LSD radix sort of :func:`morton_keys`, 11 bits a pass."""
-    key = morton_keys(P, size)
-    n = key.shape[0]
+    n = P.shape[1]
     order = np.arange(n)
     if n < 2:
         return order
+    key = morton_keys(P, size)
     top = key.max()
     spare = np.empty_like(order)
     shift = np.uint64(0)

@@ -223,6 +223,7 @@ def test_z_order_resort_keeps_every_sphere_its_identity():
     order = kernels.morton_order(np.ascontiguousarray(x.T), 0.1)
     keys = kernels.morton_keys(np.ascontiguousarray(x.T), 0.1)
     assert np.array_equal(order, np.argsort(keys, kind="stable"))
+    assert len(kernels.morton_order(np.zeros((3, 0)), 0.1)) == 0
     assert np.all(np.diff(keys[order].astype(np.int64)) >= 0)
     # neighbours along the curve are close in space: far closer than random pairs
     step = np.linalg.norm(np.diff(x[order], axis=0), axis=1)
