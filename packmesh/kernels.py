@@ -466,6 +466,18 @@ def boundary_pull(
     return wmax, molr_out
 
 
+@nb.njit(**_JIT)
+def _farther(X: np.ndarray, X_ref: np.ndarray, a: int, far1: float, far2: float) -> tuple[float, float]:
+    """The two largest squared distances from X_ref, (far1, far2), updated with sphere a's."""
+    e0 = X[0, a] - X_ref[0, a]
+    e1 = X[1, a] - X_ref[1, a]
+    e2 = X[2, a] - X_ref[2, a]
+    e = e0 * e0 + e1 * e1 + e2 * e2
+    if e > far2:
+        return max(far1, e), min(far1, e)
+    return far1, far2
+
+
 # fire_chunk's exit codes
 CHUNK_DONE, CHUNK_RELAXED, CHUNK_SETTLED, CHUNK_REBUILD = 0, 1, 2, 3
 
@@ -502,12 +514,7 @@ def fire_chunk(
     far1 = 0.0  # the two largest squared distances from X_ref
     far2 = 0.0
     for a in range(n):
-        e0 = X[0, a] - X_ref[0, a]
-        e1 = X[1, a] - X_ref[1, a]
-        e2 = X[2, a] - X_ref[2, a]
-        e = e0 * e0 + e1 * e1 + e2 * e2
-        if e > far2:
-            far1, far2 = max(far1, e), min(far1, e)
+        far1, far2 = _farther(X, X_ref, a, far1, far2)
         F[0, a] = 0.0
         F[1, a] = 0.0
         F[2, a] = 0.0
@@ -569,18 +576,10 @@ def fire_chunk(
             V[1, a] = v1
             V[2, a] = v2
             big = max(big, abs(v0), abs(v1), abs(v2))
-            x0 = X[0, a] + dt * v0
-            x1 = X[1, a] + dt * v1
-            x2 = X[2, a] + dt * v2
-            X[0, a] = x0
-            X[1, a] = x1
-            X[2, a] = x2
-            e0 = x0 - X_ref[0, a]
-            e1 = x1 - X_ref[1, a]
-            e2 = x2 - X_ref[2, a]
-            e = e0 * e0 + e1 * e1 + e2 * e2
-            if e > far2:
-                far1, far2 = max(far1, e), min(far1, e)
+            X[0, a] += dt * v0
+            X[1, a] += dt * v1
+            X[2, a] += dt * v2
+            far1, far2 = _farther(X, X_ref, a, far1, far2)
             F[0, a] = 0.0
             F[1, a] = 0.0
             F[2, a] = 0.0
@@ -589,18 +588,10 @@ def fire_chunk(
             far1 = 0.0
             far2 = 0.0
             for a in range(n):
-                x0 = X[0, a] - back * V[0, a]
-                x1 = X[1, a] - back * V[1, a]
-                x2 = X[2, a] - back * V[2, a]
-                X[0, a] = x0
-                X[1, a] = x1
-                X[2, a] = x2
-                e0 = x0 - X_ref[0, a]
-                e1 = x1 - X_ref[1, a]
-                e2 = x2 - X_ref[2, a]
-                e = e0 * e0 + e1 * e1 + e2 * e2
-                if e > far2:
-                    far1, far2 = max(far1, e), min(far1, e)
+                X[0, a] -= back * V[0, a]
+                X[1, a] -= back * V[1, a]
+                X[2, a] -= back * V[2, a]
+                far1, far2 = _farther(X, X_ref, a, far1, far2)
         done += 1
     state[0], state[1], state[2] = dt, alpha, positive
     return code, done, molr
