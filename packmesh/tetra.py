@@ -31,6 +31,9 @@ REPAIR_ANGLE = 12.0
 _MAX_RING = 7
 # Points closer than this fraction of the bounding-box diagonal count as duplicates.
 _DUPLICATE_TOL = 1e-9
+# A tetrahedron whose volume is below this fraction of the mean is flat: its Jacobian is
+# singular for finite elements (co-planar or co-spherical nodes can give such a tetrahedron).
+_FLAT_VOLUME = 1e-10
 # Radius-ratio histogram bins.
 _RATIO_BINS = np.linspace(0.0, 1.0, 11)
 # Six edges (i, j) of a tetrahedron and the two vertices (k, l) off each edge.
@@ -398,6 +401,15 @@ def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0
     return tets, flips
 
 
+def check_flat(points: np.ndarray, tets: np.ndarray, where: str, hint: str = "") -> None:
+    """Raise GeometryError if any of the (M, 4) tetrahedra is flat (see ``_FLAT_VOLUME``)."""
+    vol = np.abs(tet_volumes(points, tets))
+    flat = np.flatnonzero(vol <= _FLAT_VOLUME * vol.mean())
+    if len(flat):
+        raise GeometryError(f"{where}: {len(flat)} flat tetrahedra (zero volume) in the mesh, e.g. on nodes "
+                            f"{tets[flat[0]].tolist()}; a finite-element mesh cannot have them{hint}")
+
+
 def boundary_faces(tets: np.ndarray) -> np.ndarray:
     """(F, 3) the faces that belong to one tetrahedron only, outward for positive tetrahedra."""
     faces = tets[:, _FACES].reshape(-1, 3)
@@ -472,7 +484,8 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
 
     ``source``: a :class:`~packmesh.pipeline.Packing`, a packing ``.npz`` path, or the dict of its
     arrays. ``algorithms`` are gmsh 3D algorithms tried in turn until one adds no node.
-    Raises InputError for packings without a surface triangulation (STL / .msh walls).
+    Raises InputError for packings without a surface triangulation (STL / .msh walls), and
+    GeometryError if no algorithm meshes exactly the nodes or a flat tetrahedron is left.
     """
     where, a = _source_arrays(source)
     t0 = time.perf_counter()
@@ -497,6 +510,8 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
         raise GeometryError(f"{where}: no tetrahedral mesh on exactly the packing's nodes ({'; '.join(failures)})")
     optimised = quality(points, orient_positive(points, vm.tets)) if optimize else None
     tets, flips = repair_slivers(points, vm.tets, REPAIR_ANGLE) if optimize else (orient_positive(points, vm.tets), 0)
+    # gmsh's raw mesh can hold a few (4 in the tests' 300-sphere cube); optimiser and flips remove them
+    check_flat(points, tets, where, "" if optimize else " (optimize=True repairs them)")
     faces = boundary_faces(tets)
     face_surface = face_tags(faces, triangles, tri_surface, where)
     sp = {int(s): int(p) for s, p in np.asarray(a.get("surface_physical", np.zeros((0, 2)))).reshape(-1, 2)}

@@ -12,7 +12,7 @@ import pytest
 from conftest import BRACKET_VOLUME, inside_bracket, inside_cube
 
 import packmesh
-from packmesh import cli, tetra
+from packmesh import cli, gmsh_adapter, tetra
 from packmesh.errors import GeometryError, InputError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -131,13 +131,25 @@ def test_quality_of_known_tetrahedra():
     assert q["n_below_5deg"] == 1 and q["radius_ratio_min"] < 0.05
 
 
+def _raw_tets(packing) -> tuple[np.ndarray, np.ndarray]:
+    """gmsh's tetrahedra on the packing's nodes before any optimisation: (points, tets)."""
+    cloud = packing.cloud()
+    cloud.update(packing.container_arrays())
+    points = cloud["points"]
+    with gmsh_adapter.session():
+        vm = gmsh_adapter.mesh_on_nodes(points, cloud["boundary_triangles"], cloud["boundary_triangle_surface"],
+                                        np.flatnonzero(cloud["kind"] == 0))
+    return points, vm.tets
+
+
 def test_flips_raise_min_angle_and_keep_nodes(cube):
-    raw = packmesh.mesh_packing(cube[0], optimize=False)
-    tets, flips = tetra.repair_slivers(raw.points, raw.tets, 10.0)
+    points, raw = _raw_tets(cube[0])
+    tets, flips = tetra.repair_slivers(points, raw, 10.0)
     assert flips > 0
-    assert np.array_equal(np.unique(tets), np.arange(len(raw.points)))
-    assert tetra.tet_volumes(raw.points, tets).sum() == pytest.approx(1.0, rel=1e-12)
-    assert tetra.dihedral_angles(raw.points, tets).min() > raw.report["min_dihedral"]
+    assert np.array_equal(np.unique(tets), np.arange(len(points)))
+    assert tetra.tet_volumes(points, tets).sum() == pytest.approx(1.0, rel=1e-12)
+    assert tetra.dihedral_angles(points, tets).min() > tetra.dihedral_angles(points, raw).min()
+    assert tetra.tet_volumes(points, tets).min() > 0
 
 
 def test_writers_keep_tags(cube, tmp_path):
@@ -198,6 +210,22 @@ def test_duplicate_nodes_refused(cube):
     cloud["points"] = cloud["points"].copy()
     cloud["points"][0] = cloud["points"][1]
     with pytest.raises(InputError, match="duplicate nodes"):
+        packmesh.mesh_packing(cloud)
+
+
+def test_flat_tetrahedron_refused(cube, monkeypatch):
+    """A mesh that still holds a tetrahedron of zero volume (four co-planar nodes) after the
+    repair is refused, not returned: its Jacobian would be singular in any FEM code."""
+    packing = cube[0]
+    cloud = packing.cloud()
+    cloud.update(packing.container_arrays())
+    points, kind = cloud["points"], cloud["kind"]
+    floor = np.flatnonzero((kind == 1) & (np.abs(points[:, 2] - points[:, 2].min()) < 1e-12))
+    flat = floor[:4].reshape(1, 4)
+    assert abs(tetra.tet_volumes(points, flat)[0]) < 1e-15
+    repair = tetra.repair_slivers
+    monkeypatch.setattr(tetra, "repair_slivers", lambda *a, **k: (np.vstack([repair(*a, **k)[0], flat]), 0))
+    with pytest.raises(GeometryError, match="1 flat tetrahedra"):
         packmesh.mesh_packing(cloud)
 
 
