@@ -1,6 +1,7 @@
 """packmesh against gmsh's own 3D mesher on the unit cube, in one run.
 
-    python examples/benchmark.py [--sizes 1000,10000,100000,1000000] [--quick] [--json FILE] [--png FILE]
+    python examples/benchmark.py [--sizes 1000,10000,100000,1000000] [--quick] [--repeat K]
+                                 [--json FILE] [--png FILE] [--no-gmsh]
 
 For each n: packmesh's wall seconds split by phase, iterations, ms per iteration, peak RSS and
 bytes per sphere (the growth of peak RSS from the previous size per added sphere), density and
@@ -9,6 +10,11 @@ node count (internal plus boundary spheres), its seconds and peak RSS. Every mea
 in a fresh subprocess, so peak RSS is that run's alone and imports are not shared. The ratios
 (packmesh over gmsh at the same n, and t(n) over t(n / 10)) are the figures that count: both
 sides run on the same machine within minutes of each other.
+
+With ``--repeat K`` every measurement is made K times, in rounds over all sizes (so a slow spell
+of the machine does not fall on one size only), and each row keeps the fastest of its K runs
+(other work on a shared machine only ever adds time); the JSON keeps every run's seconds. The
+same seed gives the same packing in every round, which the rows check.
 """
 
 from __future__ import annotations
@@ -81,13 +87,25 @@ def _run_worker(args: list[str]) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def gmsh_at(nodes: int) -> dict:
-    """gmsh at the node count, the size corrected once from a first measured run."""
+def gmsh_at(nodes: int) -> tuple[dict, int]:
+    """gmsh at the node count, the size corrected once from a first measured run; returns the
+    run and the node count to ask for in repeats."""
     first = _run_worker(["gmsh", str(nodes)])
     if abs(first["nodes"] / nodes - 1.0) < 0.05:
-        return first
+        return first, nodes
     corrected = round(nodes * nodes / first["nodes"])
-    return _run_worker(["gmsh", str(corrected)])
+    return _run_worker(["gmsh", str(corrected)]), corrected
+
+
+def _fastest(runs: list[dict]) -> dict:
+    """The fastest of repeated packings of one size, with every run's seconds; raises if the
+    runs did not give the same packing (the seed fixes it)."""
+    same = {(r["iterations"], r["packing_density"], r["mean_coordination"]) for r in runs}
+    if len(same) != 1:
+        raise RuntimeError(f"repeated runs of n = {runs[0]['n']} differ: {sorted(same)}")
+    row = dict(min(runs, key=lambda r: r["seconds"]))
+    row["seconds_all"] = [r["seconds"] for r in runs]
+    return row
 
 
 def fit_exponent(n: list[float], t: list[float]) -> float:
@@ -130,10 +148,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--json", type=Path, default=Path("benchmark.json"))
     parser.add_argument("--png", type=Path, help="log-log plot of seconds against n")
     parser.add_argument("--no-gmsh", action="store_true", help="packmesh only")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per measurement, the fastest kept")
     args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error("--repeat must be at least 1")
     sizes = [300, 1000] if args.quick else [int(s) for s in args.sizes.split(",")]
     tmp = args.json.with_suffix(".pack.npz")
-    rows = []
     head = (f"{'n':>8}{'nodes':>9}{'total s':>9}{'mesh':>7}{'seed':>7}{'pre':>7}{'shrink':>8}{'metric':>7}"
             f"{'export':>7}{'iters':>7}{'ms/it':>7}{'MB':>7}{'B/sph':>7}{'dens':>7}{'Z':>6}"
             f"{'gmsh s':>8}{'gmsh MB':>8}{'ratio':>7}")
@@ -143,9 +163,27 @@ def main(argv: list[str] | None = None) -> dict:
     _run_worker(["pack", "300", str(args.seed), str(tmp)])
     warmup = time.perf_counter() - t0
     print(f"warm-up run (n = 300, compiles the kernels if not cached): {warmup:.1f} s")
+    packs: dict[int, list[dict]] = {n: [] for n in sizes}
+    meshes: dict[int, list[dict]] = {n: [] for n in sizes}
+    ask: dict[int, int] = {}
+    for rnd in range(args.repeat):
+        for n in sizes:
+            packs[n].append(_run_worker(["pack", str(n), str(args.seed), str(tmp)]))
+            if not args.no_gmsh:
+                nodes = n + packs[n][0]["n_boundary"]
+                if n in ask:
+                    meshes[n].append(_run_worker(["gmsh", str(ask[n])]))
+                else:
+                    g, ask[n] = gmsh_at(nodes)
+                    meshes[n].append(g)
+            if args.repeat > 1:
+                gm = f", gmsh {meshes[n][-1]['seconds']:.2f} s" if meshes[n] else ""
+                print(f"round {rnd + 1}/{args.repeat}, n = {n}: packmesh {packs[n][-1]['seconds']:.2f} s{gm}",
+                      flush=True)
     print(head)
+    rows = []
     for n in sizes:
-        row = _run_worker(["pack", str(n), str(args.seed), str(tmp)])
+        row = _fastest(packs[n])
         ph = row["phase_seconds"]
         nodes = n + row["n_boundary"]
         row["nodes"] = nodes
@@ -153,9 +191,10 @@ def main(argv: list[str] | None = None) -> dict:
         prev = rows[-1] if rows else None
         row["bytes_per_sphere"] = ((row["peak_rss"] - prev["peak_rss"]) / (n - prev["n"]) if prev
                                    else (row["peak_rss"] - row["import_rss"]) / n)
-        if not args.no_gmsh:
-            g = gmsh_at(nodes)
-            row.update(gmsh_nodes=g["nodes"], gmsh_seconds=g["seconds"], gmsh_peak_rss=g["peak_rss"])
+        if meshes[n]:
+            g = min(meshes[n], key=lambda m: m["seconds"])
+            row.update(gmsh_nodes=g["nodes"], gmsh_seconds=g["seconds"], gmsh_peak_rss=g["peak_rss"],
+                       gmsh_seconds_all=[m["seconds"] for m in meshes[n]])
             row["ratio_to_gmsh"] = row["seconds"] / g["seconds"]
         rows.append(row)
         gm = (f"{row['gmsh_seconds']:>8.2f}{row['gmsh_peak_rss'] / 2**20:>8.0f}{row['ratio_to_gmsh']:>7.2f}"
@@ -169,6 +208,7 @@ def main(argv: list[str] | None = None) -> dict:
     growth = [b["seconds"] / a["seconds"] * (a["n"] / b["n"]) for a, b in zip(rows, rows[1:])]
     summary = {
         "warmup_seconds": warmup,
+        "repeat": args.repeat,
         "rows": rows,
         "exponent": fit_exponent([r["n"] for r in rows], [r["seconds"] for r in rows]),
         "gmsh_exponent": fit_exponent([r["n"] for r in rows if "gmsh_seconds" in r],

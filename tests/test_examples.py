@@ -37,6 +37,19 @@ def test_benchmark_quick(tmp_path, capsys):
     assert "gmsh s" in table and "fitted exponent" in table
 
 
+def test_benchmark_repeat_keeps_fastest_of_identical_runs(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    main = _example("benchmark.py")["main"]
+    summary = main(["--sizes", "300", "--repeat", "2", "--json", str(out)])
+    (row,) = summary["rows"]
+    assert summary["repeat"] == 2 and len(row["seconds_all"]) == 2 and len(row["gmsh_seconds_all"]) == 2
+    assert row["seconds"] == min(row["seconds_all"]) and row["gmsh_seconds"] == min(row["gmsh_seconds_all"])
+    assert row["ratio_to_gmsh"] == pytest.approx(row["seconds"] / row["gmsh_seconds"])
+    assert "round 2/2, n = 300" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["--sizes", "300", "--repeat", "0", "--json", str(out)])
+
+
 def test_overlap_study_small(tmp_path):
     rows = _example("overlap_study.py")["main"](["--n", "300", "--rates", "0.4,0.5,0.7", "--out", str(tmp_path)])
     assert [r["overlap"] for r in rows] == [0.4, 0.5, 0.7]
