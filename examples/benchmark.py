@@ -176,10 +176,9 @@ def main(argv: list[str] | None = None) -> dict:
                 else:
                     g, ask[n] = gmsh_at(nodes)
                     meshes[n].append(g)
-            if args.repeat > 1:
-                gm = f", gmsh {meshes[n][-1]['seconds']:.2f} s" if meshes[n] else ""
-                print(f"round {rnd + 1}/{args.repeat}, n = {n}: packmesh {packs[n][-1]['seconds']:.2f} s{gm}",
-                      flush=True)
+            # a progress line per measurement (the table comes once every round is done)
+            gm = f", gmsh {meshes[n][-1]['seconds']:.2f} s" if meshes[n] else ""
+            print(f"round {rnd + 1}/{args.repeat}, n = {n}: packmesh {packs[n][-1]['seconds']:.2f} s{gm}", flush=True)
     print(head)
     rows = []
     for n in sizes:

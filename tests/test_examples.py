@@ -34,7 +34,7 @@ def test_benchmark_quick(tmp_path, capsys):
     assert math.isfinite(summary["exponent"]) and json.loads(out.read_text()) == json.loads(json.dumps(summary))
     assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
     table = capsys.readouterr().out
-    assert "gmsh s" in table and "fitted exponent" in table
+    assert "gmsh s" in table and "fitted exponent" in table and "round 1/1, n = 1000" in table
 
 
 def test_benchmark_repeat_keeps_fastest_of_identical_runs(tmp_path, capsys):
