@@ -401,9 +401,10 @@ def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0
     return tets, flips
 
 
-def check_flat(points: np.ndarray, tets: np.ndarray, where: str, hint: str = "") -> None:
-    """Raise GeometryError if any of the (M, 4) tetrahedra is flat (see ``_FLAT_VOLUME``)."""
-    vol = np.abs(tet_volumes(points, tets))
+def check_flat(volumes: np.ndarray, tets: np.ndarray, where: str, hint: str = "") -> None:
+    """Raise GeometryError if any of the (M, 4) tetrahedra, of signed ``volumes`` (M,), is flat
+    (see ``_FLAT_VOLUME``)."""
+    vol = np.abs(volumes)
     flat = np.flatnonzero(vol <= _FLAT_VOLUME * vol.mean())
     if len(flat):
         raise GeometryError(f"{where}: {len(flat)} flat tetrahedra (zero volume) in the mesh, e.g. on nodes "
@@ -511,7 +512,8 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
     optimised = quality(points, orient_positive(points, vm.tets)) if optimize else None
     tets, flips = repair_slivers(points, vm.tets, REPAIR_ANGLE) if optimize else (orient_positive(points, vm.tets), 0)
     # gmsh's raw mesh can hold a few (4 in the tests' 300-sphere cube); optimiser and flips remove them
-    check_flat(points, tets, where, "" if optimize else " (optimize=True repairs them)")
+    volumes = tet_volumes(points, tets)
+    check_flat(volumes, tets, where, "" if optimize else " (optimize=True repairs them)")
     faces = boundary_faces(tets)
     face_surface = face_tags(faces, triangles, tri_surface, where)
     sp = {int(s): int(p) for s, p in np.asarray(a.get("surface_physical", np.zeros((0, 2)))).reshape(-1, 2)}
@@ -521,7 +523,7 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
     vol_tag, vol_name = _volume_group(groups, names)
     physical_names = {(int(d), int(t)): str(n) or f"physical{t}" for (d, t), n in zip(groups, names) if d == 2}
     physical_names[(3, vol_tag)] = vol_name
-    volume = float(tet_volumes(points, tets).sum())
+    volume = float(volumes.sum())
     container_volume = float(np.asarray(a.get("container_volume", [np.nan])).reshape(-1)[0])
     used = np.unique(tets)
     final = quality(points, tets)

@@ -6,6 +6,7 @@ import pytest
 from conftest import inside_bracket, inside_cube
 
 import packmesh
+from packmesh import kernels
 from packmesh.metrics import max_overlap_rate
 from packmesh.packing import OverlapSystem, growth_factor
 
@@ -170,8 +171,6 @@ def test_force_kernel_matches_pairwise_sums():
     assert count[:2].min() > 0 and molr > 1.0  # the escaped centres are held at touching depth
 
     # the branch-free kernels of the compiled FIRE loop give the same forces and molr
-    from packmesh import kernels
-
     pull = np.zeros((3, system.n))
     w = kernels.internal_pull(system.X, system.r, system.i, system.j, pull)
     w_b, molr_out = kernels.boundary_pull(
@@ -200,8 +199,6 @@ def test_plugs_only_in_a_packing_that_has_come_apart():
 def test_linked_cell_pairs_match_a_kd_tree():
     from scipy.spatial import cKDTree
 
-    from packmesh import kernels
-
     rng = np.random.default_rng(7)
     x = rng.uniform(-1.0, 2.0, (2000, 3)) * [1.0, 0.2, 3.0]  # a flat, tall box: uneven cell counts
     b = rng.uniform(-1.0, 2.0, (700, 3))
@@ -216,8 +213,6 @@ def test_linked_cell_pairs_match_a_kd_tree():
 
 
 def test_z_order_resort_keeps_every_sphere_its_identity():
-    from packmesh import kernels
-
     rng = np.random.default_rng(3)
     x = rng.uniform(0.0, 1.0, (400, 3))
     order = kernels.morton_order(np.ascontiguousarray(x.T), 0.1)

@@ -133,8 +133,7 @@ def test_quality_of_known_tetrahedra():
 
 def _raw_tets(packing) -> tuple[np.ndarray, np.ndarray]:
     """gmsh's tetrahedra on the packing's nodes before any optimisation: (points, tets)."""
-    cloud = packing.cloud()
-    cloud.update(packing.container_arrays())
+    cloud = tetra._source_arrays(packing)[1]
     points = cloud["points"]
     with gmsh_adapter.session():
         vm = gmsh_adapter.mesh_on_nodes(points, cloud["boundary_triangles"], cloud["boundary_triangle_surface"],
@@ -205,8 +204,7 @@ def test_pack_tet_refuses_stl_before_packing(bracket_stl, tmp_path, capsys):
 
 
 def test_duplicate_nodes_refused(cube):
-    cloud = cube[0].cloud()
-    cloud.update(cube[0].container_arrays())
+    cloud = tetra._source_arrays(cube[0])[1]
     cloud["points"] = cloud["points"].copy()
     cloud["points"][0] = cloud["points"][1]
     with pytest.raises(InputError, match="duplicate nodes"):
@@ -216,9 +214,7 @@ def test_duplicate_nodes_refused(cube):
 def test_flat_tetrahedron_refused(cube, monkeypatch):
     """A mesh that still holds a tetrahedron of zero volume (four co-planar nodes) after the
     repair is refused, not returned: its Jacobian would be singular in any FEM code."""
-    packing = cube[0]
-    cloud = packing.cloud()
-    cloud.update(packing.container_arrays())
+    cloud = tetra._source_arrays(cube[0])[1]
     points, kind = cloud["points"], cloud["kind"]
     floor = np.flatnonzero((kind == 1) & (np.abs(points[:, 2] - points[:, 2].min()) < 1e-12))
     flat = floor[:4].reshape(1, 4)
