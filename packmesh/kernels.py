@@ -226,8 +226,9 @@ def _self_pairs(
 @nb.njit(**_JIT)
 def _by_first(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The pairs (i, j) reordered by i (counting sort, stable), so that the pair loops read
-    the first ends in memory order: at a million spheres, where the arrays are far larger
-    than the caches, that is 16 % less time per iteration than the cell order."""
+    the first ends in memory order. The grid visits the spheres in the order of their last
+    re-sort (:func:`cell_order`) except for those that have changed cells since, so this is
+    close to the identity and its writes nearly sequential."""
     start = np.zeros(n + 1, dtype=np.int64)
     for p in range(i.shape[0]):
         start[i[p] + 1] += 1
@@ -243,63 +244,33 @@ def _by_first(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
     return si, sj
 
 
-@nb.njit(**_JIT)
-def _spread3(v: np.uint64) -> np.uint64:
-    """The low 21 bits of v spread to every third bit (bit k to bit 3k)."""
-    v &= np.uint64(0x1FFFFF)
-    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-    return v
-
-
-@nb.njit(**_JIT)
-def morton_keys(P: np.ndarray, size: float) -> np.ndarray:
-    """(n,) z-order (Morton) keys of the cells of edge ``size`` holding the (3, n) points P:
-    points close in space get close keys."""
-    n = P.shape[1]
-    lo0, lo1, lo2 = P[0].min(), P[1].min(), P[2].min()
-    key = np.empty(n, dtype=np.uint64)
-    for a in range(n):
-        c0 = np.uint64(int((P[0, a] - lo0) / size))
-        c1 = np.uint64(int((P[1, a] - lo1) / size))
-        c2 = np.uint64(int((P[2, a] - lo2) / size))
-        key[a] = _spread3(c0) | (_spread3(c1) << np.uint64(1)) | (_spread3(c2) << np.uint64(2))
-    return key
-
-
-@nb.njit(**_JIT)
-def morton_order(P: np.ndarray, size: float) -> np.ndarray:
-    """(n,) the order of the (3, n) points P along the z-order curve of cells of edge
-    ``size`` (stable): an LSD radix sort of :func:`morton_keys`, 11 bits a pass."""
-    n = P.shape[1]
-    order = np.arange(n)
-    if n < 2:
-        return order
-    key = morton_keys(P, size)
-    top = key.max()
-    spare = np.empty_like(order)
-    shift = np.uint64(0)
-    mask = np.uint64(2047)
-    while shift < np.uint64(64) and (top >> shift) > np.uint64(0):
-        count = np.zeros(2049, dtype=np.int64)
-        for a in range(n):
-            count[((key[order[a]] >> shift) & mask) + np.uint64(1)] += 1
-        for d in range(2048):
-            count[d + 1] += count[d]
-        for a in range(n):
-            d = (key[order[a]] >> shift) & mask
-            spare[count[d]] = order[a]
-            count[d] += 1
-        order, spare = spare, order
-        shift += np.uint64(11)
-    return order
-
-
 # The grid never has more cells than this many per point (a coarser cell only adds candidates).
 _CELLS_PER_POINT = 8
+
+
+def _layout(
+    Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """The cells of a :class:`CellGrid` of the (3, m) points Q: (edge, lower corner (3,) of
+    the first cell, cells per axis (3,)); the edge is at least ``size``."""
+    lo = Q.min(axis=1) if lo is None else lo
+    hi = Q.max(axis=1) if hi is None else hi
+    span = hi - lo
+    size = max(size, (float(np.prod(span + size)) / (_CELLS_PER_POINT * max(Q.shape[1], 1))) ** (1.0 / 3.0))
+    corner = np.ascontiguousarray(lo - size, dtype=np.float64)
+    return size, corner, np.floor((span + 2.0 * size) / size).astype(np.int64) + 2
+
+
+def cell_order(P: np.ndarray, size: float) -> np.ndarray:
+    """(n,) the order of the (3, n) points P in which a :class:`CellGrid` of edge ``size``
+    visits them (cells x-major, z fastest; stable within a cell). Points stored in this order
+    are read as a few forward streams by the pair loops (each neighbour column and slab is a
+    fixed distance ahead in memory), which the hardware prefetches, and a grid built on them
+    has the identity as its order."""
+    if P.shape[1] == 0:
+        return np.zeros(0, dtype=np.int32)
+    size, lo, dims = _layout(P, size)
+    return _sort_cells(_cells(P, lo, size, dims), dims)[0]
 
 
 class CellGrid:
@@ -309,14 +280,8 @@ class CellGrid:
     with one empty layer of cells around it."""
 
     def __init__(self, Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None):
-        lo = Q.min(axis=1) if lo is None else lo
-        hi = Q.max(axis=1) if hi is None else hi
-        span = hi - lo
-        size = max(size, (float(np.prod(span + size)) / (_CELLS_PER_POINT * max(Q.shape[1], 1))) ** (1.0 / 3.0))
-        self.size = size
-        self.lo = np.ascontiguousarray(lo - size, dtype=np.float64)
-        self.dims = np.floor((span + 2.0 * size) / size).astype(np.int64) + 2
-        self.order, self.start = _sort_cells(_cells(Q, self.lo, size, self.dims), self.dims)
+        self.size, self.lo, self.dims = _layout(Q, size, lo, hi)
+        self.order, self.start = _sort_cells(_cells(Q, self.lo, self.size, self.dims), self.dims)
         self.Qs = np.ascontiguousarray(Q[:, self.order])
 
     def pairs(

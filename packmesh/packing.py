@@ -181,11 +181,15 @@ class OverlapSystem:
         """(n, 3) view of the internal centres."""
         return self.X.T
 
+    def _cutoff(self) -> float:
+        """The internal pairs' list cutoff: two radii and the skin, from the largest radius."""
+        return (2.0 + self.skin_fraction) * float(self.r.max())
+
     def _build(self) -> None:
         rmax = float(self.r.max())
         self.rmax = rmax
         self.skin = self.skin_fraction * rmax
-        self.i, self.j = kernels.grid_pairs(self.X, None, 2.0 * rmax + self.skin, len(self.i))
+        self.i, self.j = kernels.grid_pairs(self.X, None, self._cutoff(), len(self.i))
         if self.B.shape[1]:
             cutoff = rmax + float(self.rb.max()) + self.skin
             # the boundary spheres never move: their cells are sorted once, and again only
@@ -220,10 +224,11 @@ class OverlapSystem:
             self._build()
 
     def sort(self) -> np.ndarray:
-        """Reorder the spheres along a z-order curve (cells of two radii), so that neighbours
-        in space stay neighbours in memory as the packing rearranges; returns the (n,) order
-        applied (new position k holds old sphere order[k]). The lists need a rebuild."""
-        order = kernels.morton_order(self.X, 2.0 * float(self.r.max()))
+        """Reorder the spheres into the cell order of the next list build's grid
+        (:func:`packmesh.kernels.cell_order`), so that neighbours in space stay at fixed
+        distances in memory as the packing rearranges; returns the (n,) order applied (new
+        position k holds old sphere order[k]). The lists need a rebuild."""
+        order = kernels.cell_order(self.X, self._cutoff())
         self.X = np.ascontiguousarray(self.X[:, order])
         self.r = self.r[order]
         self.ids = self.ids[order]
@@ -458,7 +463,7 @@ def _carry(run: _Run, index: np.ndarray) -> None:
         run.guard.safe = np.ascontiguousarray(run.guard.safe[:, index])
 
 
-# Every this many list builds the spheres are first re-sorted in z-order (OverlapSystem.sort):
+# Every this many list builds the spheres are first re-sorted in cell order (OverlapSystem.sort):
 # the seeds' order decays as the packing rearranges (on a million-sphere state of a real run,
 # re-sorting made the FIRE iteration 6 % faster); the sort costs a tenth of a build.
 _SORT_EVERY = 4

@@ -219,7 +219,7 @@ def pack(
         )
     x0 = seed_points(container, n, rng, walls)
     # neighbours in space near each other in memory: the engine's pair loops stay in cache
-    x0 = x0[kernels.morton_order(np.ascontiguousarray(x0.T), 2.0 * r_est)]
+    x0 = x0[kernels.cell_order(np.ascontiguousarray(x0.T), 2.0 * r_est)]
     t = lap("seeding", t)
     result = relax_and_shrink(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal

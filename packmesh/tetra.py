@@ -511,7 +511,7 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
         raise GeometryError(f"{where}: no tetrahedral mesh on exactly the packing's nodes ({'; '.join(failures)})")
     optimised = quality(points, orient_positive(points, vm.tets)) if optimize else None
     tets, flips = repair_slivers(points, vm.tets, REPAIR_ANGLE) if optimize else (orient_positive(points, vm.tets), 0)
-    # gmsh's raw mesh can hold a few (4 in the tests' 300-sphere cube); optimiser and flips remove them
+    # gmsh's raw mesh can hold a few (4 of about 4,800 in one 300-sphere cube); optimiser and flips remove them
     volumes = tet_volumes(points, tets)
     check_flat(volumes, tets, where, "" if optimize else " (optimize=True repairs them)")
     faces = boundary_faces(tets)

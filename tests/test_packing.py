@@ -212,17 +212,20 @@ def test_linked_cell_pairs_match_a_kd_tree():
     assert set(zip(i.tolist(), j.tolist())) == set(zip(m["i"].tolist(), m["j"].tolist()))
 
 
-def test_z_order_resort_keeps_every_sphere_its_identity():
+def test_cell_order_resort_keeps_every_sphere_its_identity():
     rng = np.random.default_rng(3)
-    x = rng.uniform(0.0, 1.0, (400, 3))
-    order = kernels.morton_order(np.ascontiguousarray(x.T), 0.1)
-    keys = kernels.morton_keys(np.ascontiguousarray(x.T), 0.1)
+    x = rng.uniform(0.0, 1.0, (400, 3)) * [1.0, 0.3, 2.0]
+    P = np.ascontiguousarray(x.T)
+    order = kernels.cell_order(P, 0.1)
+    assert np.array_equal(np.sort(order), np.arange(400))
+    assert len(kernels.cell_order(np.zeros((3, 0)), 0.1)) == 0
+    # along the order the cell keys (x-major, z fastest) never decrease, ties in input order
+    size, lo, dims = kernels._layout(P, 0.1)
+    c = np.clip(np.floor((P - lo[:, None]) / size).astype(np.int64), 1, dims[:, None] - 2)
+    keys = (c[0] * dims[1] + c[1]) * dims[2] + c[2]
     assert np.array_equal(order, np.argsort(keys, kind="stable"))
-    assert len(kernels.morton_order(np.zeros((3, 0)), 0.1)) == 0
-    assert np.all(np.diff(keys[order].astype(np.int64)) >= 0)
-    # neighbours along the curve are close in space: far closer than random pairs
-    step = np.linalg.norm(np.diff(x[order], axis=0), axis=1)
-    assert np.median(step) < 0.5 * np.median(np.linalg.norm(x[1:] - x[:-1], axis=1))
+    # a grid built on the sorted points visits them in memory order
+    assert np.array_equal(kernels.CellGrid(np.ascontiguousarray(P[:, order]), 0.1).order, np.arange(400))
 
     system = OverlapSystem(x, np.full(400, 0.05), np.zeros((0, 3)), np.zeros(0), 0.3)
     moved = system.sort()

@@ -131,18 +131,19 @@ def test_quality_of_known_tetrahedra():
     assert q["n_below_5deg"] == 1 and q["radius_ratio_min"] < 0.05
 
 
-def _raw_tets(packing) -> tuple[np.ndarray, np.ndarray]:
+def _raw_tets(packing, algorithm: str) -> tuple[np.ndarray, np.ndarray]:
     """gmsh's tetrahedra on the packing's nodes before any optimisation: (points, tets)."""
     cloud = tetra._source_arrays(packing)[1]
     points = cloud["points"]
     with gmsh_adapter.session():
         vm = gmsh_adapter.mesh_on_nodes(points, cloud["boundary_triangles"], cloud["boundary_triangle_surface"],
-                                        np.flatnonzero(cloud["kind"] == 0))
+                                        np.flatnonzero(cloud["kind"] == 0), algorithm)
     return points, vm.tets
 
 
 def test_flips_raise_min_angle_and_keep_nodes(cube):
-    points, raw = _raw_tets(cube[0])
+    # the algorithm mesh_packing settled on (the first that adds no node of its own)
+    points, raw = _raw_tets(cube[0], cube[1].report["algorithm"])
     tets, flips = tetra.repair_slivers(points, raw, 10.0)
     assert flips > 0
     assert np.array_equal(np.unique(tets), np.arange(len(points)))
