@@ -1,7 +1,7 @@
 """packmesh against gmsh's own 3D mesher on the unit cube, in one run.
 
     python examples/benchmark.py [--sizes 1000,10000,100000,1000000] [--quick] [--repeat K]
-                                 [--json FILE] [--png FILE] [--no-gmsh]
+                                 [--seeds 0,1,2] [--json FILE] [--png FILE] [--no-gmsh]
 
 For each n: packmesh's wall seconds split by phase, iterations, ms per iteration, peak RSS and
 bytes per sphere (the growth of peak RSS from the previous size per added sphere), density and
@@ -15,6 +15,11 @@ With ``--repeat K`` every measurement is made K times, in rounds over all sizes 
 of the machine does not fall on one size only), and each row keeps the fastest of its K runs
 (other work on a shared machine only ever adds time); the JSON keeps every run's seconds. The
 same seed gives the same packing in every round, which the rows check.
+
+With ``--seeds`` every size is packed once per seed (in each round) and its row gives the means
+over the seeds (seconds, phases, iterations, density, coordination; ms per iteration as total
+over total), the per-seed rows kept in the JSON: the iteration count of one seed moves by ±25 %
+with any change of rounding, so one seed's t(n) / t(n / 10) is one draw of a wide distribution.
 """
 
 from __future__ import annotations
@@ -108,6 +113,27 @@ def _fastest(runs: list[dict]) -> dict:
     return row
 
 
+def _mean_row(runs: list[dict], seeds: list[int]) -> dict:
+    """One row for the per-seed rows ``runs`` of one size: means over the seeds, extremes
+    where a mean would hide a failure, and the per-seed rows themselves."""
+    row = {key: float(np.mean([r[key] for r in runs]))
+           for key in ("seconds", "iterations", "packing_density", "mean_coordination")}
+    row["n"] = runs[0]["n"]
+    row["n_boundary"] = runs[0]["n_boundary"]
+    row["phase_seconds"] = {k: float(np.mean([r["phase_seconds"][k] for r in runs])) for k in runs[0]["phase_seconds"]}
+    busy = sum(r["phase_seconds"]["pre-expansion"] + r["phase_seconds"]["shrinking"] for r in runs)
+    row["ms_per_iteration"] = 1e3 * busy / max(sum(r["iterations"] for r in runs), 1)
+    row["peak_rss"] = max(r["peak_rss"] for r in runs)
+    row["import_rss"] = min(r["import_rss"] for r in runs)
+    row["converged"] = all(r["converged"] for r in runs)
+    row["n_outside"] = max(r["n_outside"] for r in runs)
+    row["max_overlap_rate"] = max(r["max_overlap_rate"] for r in runs)
+    row["seconds_all"] = [r["seconds_all"] for r in runs]
+    row["seeds"] = seeds
+    row["per_seed"] = runs
+    return row
+
+
 def fit_exponent(n: list[float], t: list[float]) -> float:
     """Slope of log t against log n (least squares); nan with fewer than two sizes."""
     if len(n) < 2:
@@ -145,6 +171,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--sizes", default="1000,10000,100000,1000000")
     parser.add_argument("--quick", action="store_true", help="sizes 300,1000 (a smoke run)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", help="comma-separated seeds: every row the mean over them (overrides --seed)")
     parser.add_argument("--json", type=Path, default=Path("benchmark.json"))
     parser.add_argument("--png", type=Path, help="log-log plot of seconds against n")
     parser.add_argument("--no-gmsh", action="store_true", help="packmesh only")
@@ -153,6 +180,9 @@ def main(argv: list[str] | None = None) -> dict:
     if args.repeat < 1:
         parser.error("--repeat must be at least 1")
     sizes = [300, 1000] if args.quick else [int(s) for s in args.sizes.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [args.seed]
+    if len(set(seeds)) != len(seeds):
+        parser.error("--seeds must not repeat a seed")
     tmp = args.json.with_suffix(".pack.npz")
     head = (f"{'n':>8}{'nodes':>9}{'total s':>9}{'mesh':>7}{'seed':>7}{'pre':>7}{'shrink':>8}{'metric':>7}"
             f"{'export':>7}{'iters':>7}{'ms/it':>7}{'MB':>7}{'B/sph':>7}{'dens':>7}{'Z':>6}"
@@ -160,29 +190,32 @@ def main(argv: list[str] | None = None) -> dict:
     # numba compiles the kernels on the first run after an install or a change and caches
     # them; a small run first keeps that one-off cost out of the measured rows
     t0 = time.perf_counter()
-    _run_worker(["pack", "300", str(args.seed), str(tmp)])
+    _run_worker(["pack", "300", str(seeds[0]), str(tmp)])
     warmup = time.perf_counter() - t0
     print(f"warm-up run (n = 300, compiles the kernels if not cached): {warmup:.1f} s")
-    packs: dict[int, list[dict]] = {n: [] for n in sizes}
+    packs: dict[tuple[int, int], list[dict]] = {(n, s): [] for n in sizes for s in seeds}
     meshes: dict[int, list[dict]] = {n: [] for n in sizes}
     ask: dict[int, int] = {}
     for rnd in range(args.repeat):
         for n in sizes:
-            packs[n].append(_run_worker(["pack", str(n), str(args.seed), str(tmp)]))
+            for seed in seeds:
+                packs[n, seed].append(_run_worker(["pack", str(n), str(seed), str(tmp)]))
+                print(f"round {rnd + 1}/{args.repeat}, n = {n}, seed {seed}: packmesh "
+                      f"{packs[n, seed][-1]['seconds']:.2f} s", flush=True)
             if not args.no_gmsh:
-                nodes = n + packs[n][0]["n_boundary"]
+                nodes = n + packs[n, seeds[0]][0]["n_boundary"]
                 if n in ask:
                     meshes[n].append(_run_worker(["gmsh", str(ask[n])]))
                 else:
                     g, ask[n] = gmsh_at(nodes)
                     meshes[n].append(g)
-            # a progress line per measurement (the table comes once every round is done)
-            gm = f", gmsh {meshes[n][-1]['seconds']:.2f} s" if meshes[n] else ""
-            print(f"round {rnd + 1}/{args.repeat}, n = {n}: packmesh {packs[n][-1]['seconds']:.2f} s{gm}", flush=True)
+                # a progress line per measurement (the table comes once every round is done)
+                print(f"round {rnd + 1}/{args.repeat}, n = {n}: gmsh {meshes[n][-1]['seconds']:.2f} s", flush=True)
     print(head)
     rows = []
     for n in sizes:
-        row = _fastest(packs[n])
+        per_seed = [_fastest(packs[n, s]) for s in seeds]
+        row = per_seed[0] if len(seeds) == 1 else _mean_row(per_seed, seeds)
         ph = row["phase_seconds"]
         nodes = n + row["n_boundary"]
         row["nodes"] = nodes
@@ -200,7 +233,7 @@ def main(argv: list[str] | None = None) -> dict:
               if "gmsh_seconds" in row else f"{'-':>8}{'-':>8}{'-':>7}")
         print(f"{n:>8}{nodes:>9}{row['seconds']:>9.2f}{ph['surface_mesh'] + ph['geometry']:>7.2f}"
               f"{ph['seeding']:>7.2f}{ph['pre-expansion']:>7.2f}{ph['shrinking']:>8.2f}{ph['metrics']:>7.2f}"
-              f"{ph['export']:>7.2f}{row['iterations']:>7}{row['ms_per_iteration']:>7.2f}"
+              f"{ph['export']:>7.2f}{round(row['iterations']):>7}{row['ms_per_iteration']:>7.2f}"
               f"{row['peak_rss'] / 2**20:>7.0f}{row['bytes_per_sphere']:>7.0f}{row['packing_density']:>7.3f}"
               f"{row['mean_coordination']:>6.2f}{gm}", flush=True)
     tmp.unlink(missing_ok=True)
@@ -208,6 +241,7 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {
         "warmup_seconds": warmup,
         "repeat": args.repeat,
+        "seeds": seeds,
         "rows": rows,
         "exponent": fit_exponent([r["n"] for r in rows], [r["seconds"] for r in rows]),
         "gmsh_exponent": fit_exponent([r["n"] for r in rows if "gmsh_seconds" in r],

@@ -50,6 +50,25 @@ def test_benchmark_repeat_keeps_fastest_of_identical_runs(tmp_path, capsys):
         main(["--sizes", "300", "--repeat", "0", "--json", str(out)])
 
 
+def test_benchmark_seeds_give_means_over_distinct_packings(tmp_path, capsys):
+    main = _example("benchmark.py")["main"]
+    summary = main(["--sizes", "300", "--seeds", "0,1", "--no-gmsh", "--json", str(tmp_path / "b.json")])
+    (row,) = summary["rows"]
+    runs = row["per_seed"]
+    assert summary["seeds"] == row["seeds"] == [0, 1] and len(runs) == 2
+    # the seed reaches the packing: two seeds, two different packings
+    assert len({(r["iterations"], r["packing_density"], r["mean_coordination"]) for r in runs}) == 2
+    for key in ("seconds", "iterations", "packing_density", "mean_coordination"):
+        assert row[key] == pytest.approx((runs[0][key] + runs[1][key]) / 2)
+    busy = sum(r["phase_seconds"]["pre-expansion"] + r["phase_seconds"]["shrinking"] for r in runs)
+    assert row["ms_per_iteration"] == pytest.approx(1e3 * busy / (runs[0]["iterations"] + runs[1]["iterations"]))
+    assert row["converged"] and row["n_outside"] == 0 and row["max_overlap_rate"] < 2.0e-4
+    out = capsys.readouterr().out
+    assert "n = 300, seed 0" in out and "n = 300, seed 1" in out
+    with pytest.raises(SystemExit):
+        main(["--sizes", "300", "--seeds", "1,1", "--json", str(tmp_path / "b.json")])
+
+
 def test_overlap_study_small(tmp_path):
     rows = _example("overlap_study.py")["main"](["--n", "300", "--rates", "0.4,0.5,0.7", "--out", str(tmp_path)])
     assert [r["overlap"] for r in rows] == [0.4, 0.5, 0.7]
