@@ -465,7 +465,8 @@ def _carry(run: _Run, index: np.ndarray) -> None:
 
 # Every this many list builds the spheres are first re-sorted in cell order (OverlapSystem.sort):
 # the seeds' order decays as the packing rearranges (on a million-sphere state of a real run,
-# re-sorting made the FIRE iteration 6 % faster); the sort costs a tenth of a build.
+# re-sorting made the FIRE iteration 6 % faster, measured with the z-order curve used before the
+# cell order); the sort costs a tenth of a build.
 _SORT_EVERY = 4
 
 
