@@ -31,6 +31,7 @@ from pathlib import Path
 from .errors import GeometryError, UnsafeGeometryError
 
 MAX_STRING = 1023  # gmsh's lexer cuts a longer string and reads the rest as code
+MAX_NESTING = 100  # gmsh's MAX_RECUR_TESTS and MAX_RECUR_LOOPS
 
 GEO_SUFFIXES = {".geo"}
 # exactly the spellings gmsh's MergeFile recognises; any other spelling is sniffed and may be parsed as a script
@@ -288,13 +289,16 @@ def _is_alpha(ch: str) -> bool:
 
 
 def _skip_end(text: str, pos: int, skip: str | None, until: str, until2: str | None = None,
-              sub2: int = 0) -> int:
+              sub2: int = 0, budget: list[int] | None = None) -> int:
     """Where gmsh's block skipper (``skip``/``skipTest`` in Gmsh.l) stops when started at ``pos``.
 
     A faithful model of that character scanner, including the characters it swallows while
     comparing a word; returns the offset at which gmsh's lexer goes on (``len(text)`` at the end).
+    ``budget`` is a one-item list of the work the scan may still do (a character jumped counts 1,
+    a step at a possible word 10); it is decremented, and the scan returns -1 when it runs out.
     """
     n = len(text)
+    special = re.compile("[/\"'" + re.escape("".join({w[0] for w in (skip, until, until2) if w})) + "]")
     words = [w for w in (skip, until, until2) if w]
     l_max = max(len(w) for w in words)
     nb_skip, prev, i = 0, "", pos
@@ -324,9 +328,17 @@ def _skip_end(text: str, pos: int, skip: str | None, until: str, until2: str | N
 
     while True:
         while True:  # find a character that may start one of the words
-            c0 = getc()
-            if not c0:
+            m = special.search(text, i)
+            if budget is not None:  # charge the characters jumped, and a step as much as 10 of them
+                budget[0] -= 10 + (m.start() if m else n) - i
+                if budget[0] < 0:
+                    return -1
+            if m is None:
                 return n
+            if m.start() > i:  # plain characters: only the last one matters, as the previous character
+                prev = text[m.start() - 1]
+                i = m.start()
+            c0 = getc()
             if c0 == "/":
                 c1 = getc()
                 if c1 == "*":
@@ -401,6 +413,8 @@ class _Checker:
         self.code = [t for t in self.all if t.kind != "comment"]
         self.index = {id(t): k for k, t in enumerate(self.code)}
         self.starts = [t.start for t in self.all]
+        # work the block-skipper model may do in all (see _skip_end): linear in the file's size
+        self.budget = [6 * len(self.text) + 200_000]
 
     def fail(self, tok: Token, reason: str) -> UnsafeGeometryError:
         return _fail(self.where, tok.line, tok.text, reason)
@@ -463,7 +477,9 @@ class _Checker:
         if k + 1 < len(self.code):
             starts.append(self.code[k + 1].end)  # in case the parser has read one token ahead
         for s in starts:
-            stop = _skip_end(self.text, s, skip, until, until2, sub2)
+            stop = _skip_end(self.text, s, skip, until, until2, sub2, self.budget)
+            if stop < 0:
+                raise self.fail(tok, "too many or too long unclosed blocks to check in reasonable time")
             inside = self.inside_token(stop)
             if inside is not None:
                 raise self.fail(inside, f"gmsh's block skipper (started after '{tok.text}' on line {tok.line}) "
@@ -473,8 +489,15 @@ class _Checker:
         self.check_file_shape()
         code = self.code
         define_end = -1
+        depth = 0
         for k, tok in enumerate(code):
             nxt = self.at(k + 1)
+            if tok.kind == "keyword" and tok.text in ("If", "For"):
+                depth += 1
+                if depth > MAX_NESTING:
+                    raise self.fail(tok, f"more than {MAX_NESTING} nested If/For blocks (gmsh's own limit)")
+            elif tok.kind == "keyword" and tok.text in ("EndIf", "EndFor"):
+                depth = max(0, depth - 1)
             if k > define_end and tok.kind == "keyword" and tok.text in ("DefineConstant", "DefineNumber",
                                                                           "DefineString"):
                 if self.is_op(k + 1, "["):

@@ -19,21 +19,23 @@ BOX = 'SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 1};\n'
 TUTORIALS = Path(sys.prefix) / "share" / "doc" / "gmsh" / "tutorials"
 
 
-def _refused(path: Path, line: int, token: str, reason: str) -> None:
-    """The check refuses ``path`` with a one-line message naming the file, the line, the token and ``reason``."""
+def _refused(path: Path, line: int | None, token: str, reason: str) -> None:
+    """The check refuses ``path`` with a one-line message naming the file, the line (any line if None),
+    the token and ``reason``."""
     with pytest.raises(UnsafeGeometryError) as info:
         geo_script.check(path)
     msg = str(info.value)
     assert "\n" not in msg
-    assert msg.startswith(f"{path.resolve()}:{line}: refusing '{token}"), msg
+    where = re.escape(f"{path.resolve()}:") + (r"\d+" if line is None else str(line))
+    assert re.match(where + re.escape(f": refusing '{token}"), msg), msg
     assert re.search(reason, msg), msg
 
 
 # (name, script, line, token, reason): each is refused at that line and token, for that reason
-HOSTILE: list[tuple[str, str, int, str, str]] = []
+HOSTILE: list[tuple[str, str, int | None, str, str]] = []
 
 
-def _add(name: str, script: str, line: int, token: str, reason: str) -> None:
+def _add(name: str, script: str, line: int | None, token: str, reason: str) -> None:
     HOSTILE.append((name, script, line, token, reason))
 
 
@@ -157,6 +159,11 @@ _add("else-skip-comment", "If (1)\nx = 1;\nElse\nx = E// EndIf SystemCall 'touch
      "// EndIf", "block skipper")
 _add("lone-cr", "For (1:2) // x\rSystemCall 'touch pwned';\nEndFor\n", 1, "\\r", "carriage return")
 _add("no-final-newline", "If(0)\"; SystemCall 'touch pwned'; \"", 1, '"', "end with a line break")
+
+# --- work limits: unclosed or deeply nested blocks would make the skipper model quadratic
+# (where the work runs out depends on the budget: any line)
+_add("many-unclosed-macros", "x = 1;\n" + "Macro M\n" * 3000, None, "M", "too many or too long")
+_add("deep-nesting", "x = 0;\n" + "If (x)\n" * 101 + "EndIf\n" * 101, None, ")", "too many or too long|nested")
 
 # --- the lexer's limits
 _add("long-string", 'x = "' + "a" * 1100 + " SystemCall 'touch pwned'; \";\n", 1, '"aaaa', "longer than")
