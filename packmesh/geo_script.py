@@ -150,6 +150,11 @@ _COMMAND_REASON = {
     "SplitCurrentWindowVertical": "drives the graphical interface",
     "Views": "acts on post-processing views",
     "PostView": "acts on post-processing views",
+    # mesh-size fields and field options that run a program or read a file (gmsh's Field.cpp)
+    "ExternalProcess": "a mesh-size field that runs another program",
+    "CommandLine": "runs another program",
+    "Structured": "a mesh-size field that reads a file",
+    "FileName": "names a file",
 }
 _OPTION_CATEGORIES = {"General", "Geometry", "Mesh"}
 _REFUSED_CATEGORIES = {"Solver": "names programs gmsh runs", "Print": "controls file output",

@@ -110,6 +110,11 @@ _add("print-option", "Print.Width = 100;\n", 1, "Print", "file output")
 _add("postpro-option", "PostProcessing.Link = 1;\n", 1, "PostProcessing", "views")
 _add("view-option", "View[0].Visible = 0;\n", 1, "View", "views")
 _add("struct-member", "a.b = 1;\n", 1, "a", "only General")
+_add("field-external", "Field[1] = ExternalProcess;\n", 1, "ExternalProcess", "runs another program")
+_add("field-commandline", 'Field[1] = Box;\nField[1].CommandLine = "touch pwned";\n', 2, "CommandLine", "program")
+_add("field-structured", 'Field[1] = Structured;\n', 1, "Structured", "reads a file")
+_add("field-filename", 'Field[1].FileName = "/etc/passwd";\n', 1, "FileName", "names a file")
+_add("field-postview", "Field[1] = PostView;\n", 1, "PostView", "views")
 _add("background-view", "Background Mesh View[0];\n", 1, "Background", "Background Field")
 
 # --- Include / Merge / ShapeFromFile names
@@ -277,6 +282,10 @@ SAFE = {
                 "Delete; };\n",
     "lists": "a[] = {1, 2, 3};\nn = #a[];\nb() = a();\nb[0] += 1;\n",
     "field": "Field[1] = Distance;\nField[1].PointsList = {1};\nBackground Field = 1;\n",
+    "transforms": BOX + "Translate {1, 0, 0} { Duplicata { Volume{1}; } }\nb() = Boundary { Volume{1}; };\n"
+                  "c() = CombinedBoundary { Volume{1}; };\np() = PointsOf { Volume{1}; };\n"
+                  "Rotate {{0, 0, 1}, {0, 0, 0}, Pi / 4} { Volume{1}; }\n"
+                  "s() = Surface In BoundingBox {-1, -1, -1, 2, 2, 2};\n",
     "crlf": BOX.replace("\n", "\r\n"),
     "comments": "// Save \"x\"\n/* SystemCall \"y\"; Exit; */\n" + BOX,
 }
