@@ -485,3 +485,15 @@ def test_check_on_random_files_raises_only_its_errors(text):
             geo_script.check(path)
         except GeometryError as exc:
             assert "\n" not in str(exc)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=200))
+def test_tokenizer_on_random_bytes(data):
+    text = data.decode("latin-1")
+    try:
+        tokens = geo_script.tokenize(text)
+    except UnsafeGeometryError:
+        return
+    assert "".join(text[a.end : b.start] for a, b in zip(tokens, tokens[1:])).strip(" \t\r\f\n") == ""
+    assert all(a.line <= b.line for a, b in zip(tokens, tokens[1:]))
