@@ -75,13 +75,15 @@ def _worker_pack(n: int, seed: int, out: str) -> dict:
 
 
 def _worker_gmsh(nodes: int) -> dict:
-    """gmsh's default 3D mesh of the unit cube with about ``nodes`` nodes, in this process."""
+    """gmsh's default 3D mesh of the unit cube with about ``nodes`` nodes, in packmesh's gmsh
+    worker process; the worker is started and the cube read before the clock starts, so that
+    the time is gmsh's meshing alone."""
     from packmesh import gmsh_adapter
 
+    gmsh_adapter.load(CUBE)
     t0 = time.perf_counter()
     h = (_GMSH_NODES_H3 / nodes) ** (1.0 / 3.0)
-    with gmsh_adapter.session():
-        got = len(gmsh_adapter.mesh_volume(CUBE, h).nodes)
+    got = len(gmsh_adapter.mesh_volume(CUBE, h).nodes)
     return {"nodes": got, "size": h, "seconds": time.perf_counter() - t0, "peak_rss": _peak_rss()}
 
 

@@ -90,8 +90,7 @@ def gmsh_at_count(path: Path, nodes: int) -> tuple[gmsh_adapter.VolumeMesh, floa
     best: tuple[float, gmsh_adapter.VolumeMesh, float] | None = None
     for _ in range(_SIZE_ITERATIONS):
         t0 = time.perf_counter()
-        with gmsh_adapter.session():
-            vm = gmsh_adapter.mesh_volume(path, size)
+        vm = gmsh_adapter.mesh_volume(path, size)
         seconds = time.perf_counter() - t0
         ratio = len(vm.nodes) / nodes
         if best is None or abs(ratio - 1.0) < best[0]:

@@ -7,13 +7,13 @@ achieved median to within about 1 % of the target spacing.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from . import gmsh_adapter
-from .errors import InputError
+from .errors import GeometryError, InputError
 from .geometry import Container, orient_outward
 
 # Median nearest-neighbour distance over mesh size for gmsh's Frontal-Delaunay triangles: the
@@ -33,7 +33,8 @@ class BoundarySpheres:
     and corners); physical_tag: (m,) int32 physical group of that surface, -1 where none;
     triangles: (t, 3) outward-oriented surface triangles on the nodes (empty for sampled STL
     and ``.msh`` walls); mesh_size: the gmsh size used (the sampling distance for those);
-    triangle_surface: (t,) int32 surface entity of each triangle.
+    triangle_surface: (t,) int32 surface entity of each triangle; method: how the nodes were
+    placed (gmsh's surface mesh, or sampled with the reason).
     """
 
     points: np.ndarray
@@ -44,6 +45,7 @@ class BoundarySpheres:
     triangles: np.ndarray
     mesh_size: float
     triangle_surface: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
+    method: str = "sampled"
 
     def __len__(self) -> int:
         return len(self.points)
@@ -107,23 +109,36 @@ def make_boundary(
 ) -> BoundarySpheres:
     """Place spheres of ``radius`` on the container's wall so that neighbours overlap at ``overlap``.
 
-    CAD models are remeshed by gmsh at the size that gives the target spacing. STL and
-    ``.msh`` surfaces, which gmsh can only remesh after a fragile reparametrisation, are
-    sampled directly instead (:func:`sample_surface`, using ``rng``).
+    The wall is remeshed by gmsh at the size that gives the target spacing: a CAD model
+    directly, an STL / ``.msh`` surface after gmsh's reparametrisation (classifySurfaces +
+    createGeometry). Where the reparametrisation or its mesh fails or passes the gmsh deadline,
+    the surface is sampled directly instead (:func:`sample_surface`, using ``rng``); the
+    ``method`` field says which.
     """
     d = target_spacing(radius, overlap)
-    if container.discrete:
-        return sample_surface(container, radius, d, rng if rng is not None else np.random.default_rng(0))
-    with gmsh_adapter.session():
-        gmsh_adapter.load(container.source, allow_shell=container.allow_shell)
-        walls = list(container.wall_surfaces)
-        size = d / _NN_PER_SIZE
-        for _ in range(_MAX_REMESH):
-            mesh = gmsh_adapter.mesh_surfaces(size, walls)
-            median = float(np.median(nearest_neighbour_distance(mesh.nodes)))
-            if abs(median / d - 1.0) < _SPACING_TOLERANCE:
-                break
-            size *= d / median
+    if not container.discrete:
+        return _meshed_boundary(container, radius, d, reparametrise=False)
+    try:
+        return _meshed_boundary(container, radius, d, reparametrise=True)
+    except GeometryError as exc:
+        sampled = sample_surface(container, radius, d, rng if rng is not None else np.random.default_rng(0))
+        return replace(sampled, method=f"sampled ({exc})")
+
+
+def _meshed_boundary(container: Container, radius: float, d: float, reparametrise: bool) -> BoundarySpheres:
+    """Boundary spheres on the nodes of gmsh's surface mesh whose median spacing is ``d``."""
+    walls = None if reparametrise else list(container.wall_surfaces)
+    phase = "boundary surface mesh of the reparametrised surface" if reparametrise else "boundary surface mesh"
+    size = d / _NN_PER_SIZE
+    for _ in range(_MAX_REMESH):
+        mesh = gmsh_adapter.mesh_surfaces(container.source, size, walls, trust_script=container.trust_script,
+                                          reparametrise=reparametrise, phase=phase, timeout=container.gmsh_timeout)
+        if len(mesh.nodes) < 4:
+            raise GeometryError(f"{container.source}: the {phase} has {len(mesh.nodes)} nodes")
+        median = float(np.median(nearest_neighbour_distance(mesh.nodes)))
+        if abs(median / d - 1.0) < _SPACING_TOLERANCE:
+            break
+        size *= d / median
     tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, container.contains, 0.3)
     surface = _node_surfaces(len(mesh.nodes), tris, mesh.triangle_surface)
     physical = np.array([container.surface_physical.get(int(s), -1) for s in surface], dtype=np.int32)
@@ -136,6 +151,7 @@ def make_boundary(
         triangles=tris,
         mesh_size=float(size),
         triangle_surface=mesh.triangle_surface.astype(np.int32),
+        method="gmsh surface mesh of the reparametrised surface" if reparametrise else "gmsh surface mesh",
     )
 
 

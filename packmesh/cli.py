@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import signal
 import sys
+import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, pipeline, quality, tetra
+from . import __version__, export, geometry, pipeline, quality, tetra, worker
 from .errors import OutputError, PackmeshError
 from .packing import METHODS, PackingParameters
 
@@ -46,6 +50,16 @@ def _positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
     if not value > 0 or not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
     return value
 
 
@@ -89,6 +103,14 @@ class Progress:
             self.stream.flush()
 
 
+def _add_gmsh_options(parser: argparse.ArgumentParser, script: bool = True) -> None:
+    parser.add_argument("--gmsh-timeout", type=_positive_float, default=worker.DEFAULT_TIMEOUT, metavar="S",
+                        help="stop a gmsh call (reading, meshing) after S seconds (default %(default)g)")
+    if script:
+        parser.add_argument("--trust-script", "--allow-shell", dest="trust_script", action="store_true",
+                            help="skip the safety check of a .geo script: it may then run programs and write files")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="packmesh", description="Random close packing of spheres in any container.")
     parser.add_argument("--version", action="version", version=f"packmesh {__version__}")
@@ -101,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
     size.add_argument("--radius", type=_positive_float, help="target sphere radius instead of -n")
     p.add_argument("-o", "--output", help="node cloud file: .vtu .vtk .xdmf .npz .csv")
     p.add_argument("--overlap", type=_rate, default=0.5, help="boundary sphere overlap rate (default 0.5)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed, 0 or more (default 0)")
     p.add_argument("--method", choices=METHODS, default="fire", help="relaxation method (default fire)")
     p.add_argument("--report", help="write the JSON report here")
     p.add_argument("--volume", type=int, action="append", metavar="TAG", help="pack only this volume (repeatable)")
@@ -109,7 +131,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="pack only this physical volume (repeatable)")
     p.add_argument("--max-iterations", type=_positive_int, default=PackingParameters.max_iterations,
                    help="stop after this many relaxation iterations (default %(default)s)")
-    p.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
+    _add_gmsh_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--tet", metavar="MESH", help="also write the tetrahedral mesh on the nodes: .msh .vtu .xdmf")
     p.add_argument("--boundary-spacing", choices=("full", "interior"), default="full",
@@ -120,17 +142,18 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("geometry")
     i.add_argument("--spacing", type=_positive_float, action="append",
                    help="sphere diameter to estimate the count for (repeatable)")
-    i.add_argument("--allow-shell", action="store_true", help="let a .geo script run shell commands")
+    _add_gmsh_options(i)
     t = sub.add_parser("tetra", help="tetrahedral mesh on exactly the nodes of a packing")
     t.add_argument("packing", help="a packing .npz written by packmesh pack")
     t.add_argument("-o", "--output", required=True, help="mesh file: .msh (gmsh 4.1) .vtu .xdmf")
     t.add_argument("--report", help="write the JSON mesh report here")
+    _add_gmsh_options(t, script=False)
     q = sub.add_parser("quality", help="node-set quality of a packing: spacing, q, h, h/(2q), coverage")
     q.add_argument("packing", help="a .npz written by packmesh pack")
     q.add_argument("--report", help="write the JSON report here")
     q.add_argument("--samples", type=_positive_int, default=200_000,
                    help="random sample points for the coverage share (default %(default)s)")
-    q.add_argument("--seed", type=int, default=0,
+    q.add_argument("--seed", type=_seed, default=0,
                    help="random seed of the thinning ties and the coverage samples (default 0)")
     return parser
 
@@ -151,8 +174,8 @@ def _tetra_summary(report: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _write_tetra(source, output: str, report_path: str | None) -> None:
-    mesh = tetra.mesh_packing(source)
+def _write_tetra(source, output: str, report_path: str | None, gmsh_timeout: float | None) -> None:
+    mesh = tetra.mesh_packing(source, gmsh_timeout=gmsh_timeout)
     mesh.write(output)
     if report_path:
         export.write_json(report_path, mesh.report)
@@ -160,10 +183,8 @@ def _write_tetra(source, output: str, report_path: str | None) -> None:
 
 
 def _cmd_tetra(args: argparse.Namespace) -> int:
-    tetra.check_mesh_path(args.output)
-    if args.report:
-        _check_json(args.report)
-    _write_tetra(args.packing, args.output, args.report)
+    _check_outputs([(args.output, "mesh", tetra.MESH_SUFFIXES), (args.report, "report", (".json",))], [args.packing])
+    _write_tetra(args.packing, args.output, args.report, args.gmsh_timeout)
     return 0
 
 
@@ -191,13 +212,9 @@ def _summary(report: dict) -> str:
 
 
 def _cmd_pack(args: argparse.Namespace) -> int:
-    if args.output:
-        export.check_writable(args.output)
-    if args.report:
-        _check_json(args.report)
-    if args.tet:
-        tetra.check_mesh_path(args.tet)
-        tetra.check_tet_source(args.geometry)
+    _check_outputs([(args.output, "output", export.suffixes()), (args.tet, "mesh", tetra.MESH_SUFFIXES),
+                    (args.report, "report", (".json",))], [args.geometry])
+    _warn_trust(args)
     progress = None if args.quiet else Progress(sys.stderr)
     try:
         result = pipeline.pack(
@@ -209,7 +226,8 @@ def _cmd_pack(args: argparse.Namespace) -> int:
             method=args.method,
             volumes=args.volume,
             physical=args.physical,
-            allow_shell=args.allow_shell,
+            trust_script=args.trust_script,
+            gmsh_timeout=args.gmsh_timeout,
             params=PackingParameters(max_iterations=args.max_iterations),
             progress=progress,
         )
@@ -230,7 +248,7 @@ def _cmd_pack(args: argparse.Namespace) -> int:
         export.write_json(args.report, result.report)
     print(_summary(result.report))
     if args.tet:
-        _write_tetra(result, args.tet, None)
+        _write_tetra(result, args.tet, None, args.gmsh_timeout)
     rep = result.report
     if not rep["converged"]:
         print(
@@ -243,14 +261,53 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_json(path: str) -> None:
-    if not path.lower().endswith(".json"):
-        raise OutputError(f"{path}: the report is JSON; give a .json file name")
-    export.check_folder(path)
+def _check_output(path: str, what: str, suffixes: Iterable[str]) -> Path:
+    """Fail before any work if the ``what`` file ``path`` could not be written; its resolved path."""
+    p = Path(path)
+    if path.endswith(("/", os.sep)) or p.is_dir():
+        raise OutputError(f"{path}: is a folder; give a file name for the {what}")
+    suffix = p.suffix.lower()
+    if suffix not in suffixes:
+        kind = {"report": "the report is JSON; give a .json file name"}.get(
+            what, f"unknown {what} format '{suffix}' (use one of {', '.join(suffixes)})")
+        raise OutputError(f"{path}: {kind}")
+    parent = p.parent
+    if not parent.exists():
+        raise OutputError(f"{path}: folder {parent} does not exist")
+    if not parent.is_dir():
+        raise OutputError(f"{path}: {parent} is not a folder")
+    if p.exists() and not p.is_file():
+        raise OutputError(f"{path}: exists and is not a regular file")
+    try:  # os.access says yes to root even on a read-only file system: try for real
+        fd, probe = tempfile.mkstemp(prefix=".packmesh-probe-", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write in folder {parent} ({exc.strerror})") from exc
+    return p.resolve()
+
+
+def _check_outputs(outputs: list[tuple[str | None, str, Iterable[str]]], inputs: list[str]) -> None:
+    """:func:`_check_output` of every given output, and no two of them (or an input) the same file."""
+    seen = {Path(f).resolve(): "input" for f in inputs}
+    for path, what, suffixes in outputs:
+        if path is None:
+            continue
+        resolved = _check_output(path, what, suffixes)
+        if resolved in seen:
+            raise OutputError(f"{path}: the {what} would overwrite the {seen[resolved]} file; give another name")
+        seen[resolved] = what
+
+
+def _warn_trust(args: argparse.Namespace) -> None:
+    if getattr(args, "trust_script", False):
+        print("packmesh: warning: --trust-script: the .geo safety check is skipped; the script may run programs "
+              "and write files", file=sys.stderr)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    c = geometry.load(args.geometry, allow_shell=args.allow_shell)
+    _warn_trust(args)
+    c = geometry.load(args.geometry, trust_script=args.trust_script, gmsh_timeout=args.gmsh_timeout)
     lo, hi = c.bbox
     print(f"geometry        {c.source}")
     print(f"volumes         {', '.join(map(str, c.volumes)) or '(surface mesh: one region)'}")
@@ -313,8 +370,7 @@ def _quality_table(rep: dict) -> str:
 
 
 def _cmd_quality(args: argparse.Namespace) -> int:
-    if args.report:
-        _check_json(args.report)
+    _check_outputs([(args.report, "report", (".json",))], [args.packing])
     cloud, container = quality.load_packing(args.packing)
     rep = quality.quality_report(cloud, container, coverage_samples=args.samples, seed=args.seed)
     if args.report:
@@ -323,9 +379,36 @@ def _cmd_quality(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Stopped(BaseException):
+    """SIGTERM or SIGHUP, raised where the program is, so that every cleanup (the gmsh worker,
+    a half-written output's temporary file) runs on the way out."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_stop(signum: int, frame) -> None:
+    # one cleanup: a second signal must not cut the first one's short
+    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise _Stopped(signum)
+
+
+def _install_handlers() -> dict:
+    """Handlers for SIGTERM, SIGHUP and SIGINT; the previous ones, to restore (none off the main thread)."""
+    try:
+        return {sig: signal.signal(sig, _on_stop) for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
+    except ValueError:
+        return {}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (so tests can call it in-process)."""
     args = _parser().parse_args(argv)
+    previous = _install_handlers()
     try:
         commands = {"pack": _cmd_pack, "info": _cmd_info, "tetra": _cmd_tetra, "quality": _cmd_quality}
         return commands[args.command](args)
@@ -335,6 +418,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("packmesh: interrupted", file=sys.stderr)
         return 130
+    except _Stopped as exc:
+        print(f"packmesh: stopped by {signal.Signals(exc.signum).name}", file=sys.stderr)
+        return 128 + exc.signum
+    except MemoryError:
+        print("packmesh: error: out of memory", file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,14 @@ class UnsafeGeometryError(GeometryError):
     """A ``.geo`` script would run shell commands or end the process."""
 
 
+class GmshError(GeometryError):
+    """gmsh crashed, exited, ran out of memory or failed during a call in its worker process."""
+
+
+class GmshTimeoutError(GmshError):
+    """A gmsh call passed its deadline; the worker process was stopped."""
+
+
 class ResourceError(PackmeshError):
     """The run would need more memory than the machine has."""
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
+from . import files, packing_file
 from .errors import InputError, OutputError
 
 FIELDS = ("points", "radius", "kind", "normal", "surface_tag", "physical_tag")
@@ -165,7 +166,7 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     """Read a packmesh ``.npz`` node cloud back into a dict of arrays (the ``FIELDS``, and the
     ``CONTAINER_FIELDS`` when the file has them)."""
     with np.load(path, allow_pickle=False) as data:
-        return {name: data[name] for name in FIELDS + CONTAINER_FIELDS if name in data.files}
+        return packing_file.check({name: data[name] for name in FIELDS + CONTAINER_FIELDS if name in data.files}, path)
 
 
 def read_packing(path: str | Path) -> dict[str, np.ndarray]:
@@ -174,12 +175,13 @@ def read_packing(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if path.suffix.lower() != ".npz":
         raise InputError(f"{path}: a packing file is a .npz written by packmesh pack")
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
+    files.check_input(path, InputError)
     try:
         cloud = read_npz(path)
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{path}: not a readable .npz file") from exc
+    except InputError:
+        raise
+    except Exception as exc:  # any failure to parse the untrusted bytes (zip, zlib, npy header, size)
+        raise InputError(f"{path}: {packing_file.read_error(exc)}") from exc
     missing = [k for k in ("points", "kind", "radius") if k not in cloud]
     if missing:
         raise InputError(f"{path}: not a packing file: missing {', '.join(missing)}")

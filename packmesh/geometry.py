@@ -71,7 +71,8 @@ class Container:
     surface_physical: dict[int, int]
     physical_groups: list[tuple[int, int, str, tuple[int, ...]]]
     discrete: bool
-    allow_shell: bool = False
+    trust_script: bool = False
+    gmsh_timeout: float | None = None
 
     @property
     def bbox(self) -> np.ndarray:
@@ -346,33 +347,35 @@ def load(
     path: str | Path,
     volumes: list[int] | None = None,
     physical: list[str] | None = None,
-    allow_shell: bool = False,
+    trust_script: bool = False,
+    gmsh_timeout: float | None = None,
 ) -> Container:
     """Load a geometry file as a :class:`Container`.
 
     Accepts ``.geo`` (built-in or OpenCASCADE), ``.step``/``.stp``, ``.brep``,
     ``.iges``/``.igs``, ``.stl`` and ``.msh``. ``volumes`` (tags) and ``physical`` (physical
     volume tags or names) select part of a multi-volume model; by default the container is
-    the union of all volumes. Raises GeometryError / InputError with the file named.
+    the union of all volumes. ``trust_script`` skips the ``.geo`` safety check; every gmsh call
+    may take ``gmsh_timeout`` seconds (None: the worker's default). Raises GeometryError /
+    InputError with the file named.
     """
     path = Path(path)
-    with gmsh_adapter.session():
-        info = gmsh_adapter.load(path, allow_shell)
-        if info.discrete:
-            if volumes or physical:
-                raise InputError(f"{path}: --volume/--physical need a CAD model; a surface mesh has one region")
-            mesh = gmsh_adapter.current_triangles()
-            selected: tuple[int, ...] = ()
-            walls = sorted(set(mesh.triangle_surface.tolist()))
-            groups: list = []
-        else:
-            selected = _select_volumes(info, volumes, physical, str(path))
-            walls = wall_surfaces(info, selected)
-            diag = float(np.linalg.norm(info.bbox[1] - info.bbox[0]))
-            mesh = gmsh_adapter.mesh_surfaces(
-                diag * _MAX_SIZE_FRACTION, walls, curvature=_CURVATURE_ELEMENTS, size_min=diag * 1e-4
-            )
-            groups = info.physical_groups
+    info, mesh = gmsh_adapter.load(path, trust_script, gmsh_timeout)
+    if info.discrete:
+        if volumes or physical:
+            raise InputError(f"{path}: --volume/--physical need a CAD model; a surface mesh has one region")
+        selected: tuple[int, ...] = ()
+        walls = sorted(set(mesh.triangle_surface.tolist()))
+        groups: list = []
+    else:
+        selected = _select_volumes(info, volumes, physical, str(path))
+        walls = wall_surfaces(info, selected)
+        diag = float(np.linalg.norm(info.bbox[1] - info.bbox[0]))
+        mesh = gmsh_adapter.mesh_surfaces(
+            path, diag * _MAX_SIZE_FRACTION, walls, curvature=_CURVATURE_ELEMENTS, size_min=diag * 1e-4,
+            trust_script=trust_script, phase="reference surface mesh", timeout=gmsh_timeout,
+        )
+        groups = info.physical_groups
     check_closed(mesh.triangles, str(path))
     wall = _oriented_wall(mesh)
     occ = [info.occ_volume.get(v) for v in selected]
@@ -392,7 +395,8 @@ def load(
         surface_physical=_surface_physical(info),
         physical_groups=groups,
         discrete=info.discrete,
-        allow_shell=allow_shell,
+        trust_script=trust_script,
+        gmsh_timeout=gmsh_timeout,
     )
 
 

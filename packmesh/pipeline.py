@@ -158,7 +158,10 @@ def resolve_count(container: Container, n: int | None, radius: float | None, phi
     if radius is not None:
         if not radius > 0:
             raise InputError(f"radius must be positive, got {radius}")
-        n = max(1, round(phi * container.volume / (4.0 / 3.0 * math.pi * radius**3)))
+        count = phi * container.volume / (4.0 / 3.0 * math.pi * radius**3)
+        if not math.isfinite(count) or count > 1e15:
+            raise InputError(f"radius {radius} is far too small for this container (about {count:.3g} spheres)")
+        n = max(1, round(count))
     if n is None or n < 1:
         raise InputError(f"the number of spheres must be at least 1, got {n}")
     return int(n), estimate_radius(container.volume, int(n), phi)
@@ -174,7 +177,8 @@ def pack(
     method: str = "fire",
     volumes: list[int] | None = None,
     physical: list[str] | None = None,
-    allow_shell: bool = False,
+    trust_script: bool = False,
+    gmsh_timeout: float | None = None,
     params: PackingParameters | None = None,
     progress: Callable[[str, int, float, float], None] | None = None,
 ) -> Packing:
@@ -183,7 +187,9 @@ def pack(
     ``geometry_source`` is a file path (any format :func:`packmesh.geometry.load` reads) or
     a loaded :class:`~packmesh.geometry.Container`. Every random choice flows from one
     ``numpy.random.Generator`` seeded with ``seed``. ``progress(phase, iteration, molr,
-    density)`` is called now and then during long phases.
+    density)`` is called now and then during long phases. ``trust_script`` skips the ``.geo``
+    safety check; each gmsh call (run in the worker process) may take ``gmsh_timeout`` seconds
+    (None: :data:`packmesh.worker.DEFAULT_TIMEOUT`).
     """
     t_start = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -199,8 +205,10 @@ def pack(
     container = (
         geometry_source
         if isinstance(geometry_source, Container)
-        else geometry.load(geometry_source, volumes, physical, allow_shell)
+        else geometry.load(geometry_source, volumes, physical, trust_script, gmsh_timeout)
     )
+    if gmsh_timeout is not None and container.gmsh_timeout != gmsh_timeout:
+        container = replace(container, gmsh_timeout=gmsh_timeout)
     where = str(container.source)
     n, r_est = resolve_count(container, n, radius, params.phi_estimate)
     check_memory(n, boundary_mod.estimate_count(container, r_est, overlap), where)
@@ -255,6 +263,7 @@ def pack(
         "max_overlap_rate": metrics.max_overlap_rate(x, r, walls.points, walls.radius),
         "boundary_overlap_rate": boundary_mod.overlap_statistics(walls.points, walls.radius),
         "boundary_mesh_size": walls.mesh_size,
+        "boundary_method": walls.method,
         "n_outside": n_outside,
         "iterations": result.iterations,
         "phase_iterations": result.phase_iterations,

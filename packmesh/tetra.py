@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import export, gmsh_adapter
-from .errors import GeometryError, InputError, OutputError
+from .errors import GeometryError, GmshTimeoutError, InputError, OutputError
 
 # Dihedral angles (degrees) below which a tetrahedron is counted as a sliver in the report.
 SLIVER_ANGLES = (5.0, 10.0)
@@ -41,8 +41,7 @@ _EDGES = ((0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2), 
 # Faces of a positively oriented tetrahedron, counter-clockwise seen from outside.
 _FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
 MESH_SUFFIXES = (".msh", ".vtu", ".xdmf")
-_NEEDS_CAD = ("tetra needs a CAD container (.geo, .step, .brep, .iges), whose boundary nodes carry their "
-              "surface triangulation")
+_NEEDS_TRIANGLES = "tetra needs the surface triangulation of the boundary nodes"
 
 
 @dataclass(frozen=True)
@@ -100,12 +99,6 @@ def check_mesh_path(path: str | Path) -> None:
     if Path(path).suffix.lower() not in MESH_SUFFIXES:
         raise OutputError(f"{path}: unknown mesh format '{Path(path).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
     export.check_folder(path)
-
-
-def check_tet_source(geometry_path: str | Path) -> None:
-    """Refuse, before any packing, a geometry whose packing could not be meshed (STL / .msh)."""
-    if Path(geometry_path).suffix.lower() in gmsh_adapter.DISCRETE_SUFFIXES:
-        raise InputError(f"{geometry_path}: {_NEEDS_CAD}")
 
 
 def _msh_ready(mesh: meshio.Mesh) -> meshio.Mesh:
@@ -452,7 +445,8 @@ def check_nodes(points: np.ndarray, kind: np.ndarray, triangles: np.ndarray, whe
     """Raise InputError for what would make the mesh wrong: no surface triangulation of the
     boundary nodes, boundary nodes off it, or duplicate points."""
     if len(triangles) == 0:
-        raise InputError(f"{where}: {_NEEDS_CAD}; this packing's wall was sampled from an STL or .msh surface")
+        raise InputError(f"{where}: {_NEEDS_TRIANGLES}, and this packing has none (its STL / .msh wall was "
+                         "sampled, since gmsh could not reparametrise it)")
     on_surface = np.zeros(len(points), dtype=bool)
     on_surface[triangles.ravel()] = True
     if np.any(on_surface != (kind == 1)):
@@ -480,13 +474,17 @@ def _volume_group(groups: np.ndarray, names: np.ndarray) -> tuple[int, str]:
     return max([t for t, _ in vols], default=0) + 1, "container"
 
 
-def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), optimize: bool = True) -> TetMesh:
+def mesh_packing(
+    source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), optimize: bool = True,
+    gmsh_timeout: float | None = None,
+) -> TetMesh:
     """Tetrahedralise a packing on exactly its nodes; the report holds volume and quality.
 
     ``source``: a :class:`~packmesh.pipeline.Packing`, a packing ``.npz`` path, or the dict of its
-    arrays. ``algorithms`` are gmsh 3D algorithms tried in turn until one adds no node.
-    Raises InputError for packings without a surface triangulation (STL / .msh walls), and
-    GeometryError if no algorithm meshes exactly the nodes or a flat tetrahedron is left.
+    arrays. ``algorithms`` are gmsh 3D algorithms tried in turn until one adds no node; each
+    gmsh call may take ``gmsh_timeout`` seconds (None: the worker's default). Raises InputError
+    for packings without a surface triangulation (sampled STL / .msh walls), and GeometryError
+    if no algorithm meshes exactly the nodes or a flat tetrahedron is left.
     """
     where, a = _source_arrays(source)
     t0 = time.perf_counter()
@@ -499,12 +497,14 @@ def mesh_packing(source, algorithms: tuple[str, ...] = ("hxt", "delaunay"), opti
     failures = []
     for algorithm in algorithms:
         try:
-            with gmsh_adapter.session():
-                vm = gmsh_adapter.mesh_on_nodes(points, triangles, tri_surface, interior, algorithm)
-                raw = vm.tets
-                if optimize:
-                    vm = gmsh_adapter.optimize_current(points)
+            raw_mesh, optimised_mesh = gmsh_adapter.mesh_on_nodes(
+                points, triangles, tri_surface, interior, algorithm, optimize, where=where, timeout=gmsh_timeout
+            )
+            raw = raw_mesh.tets
+            vm = optimised_mesh if optimize else raw_mesh
             break
+        except GmshTimeoutError:
+            raise
         except GeometryError as exc:
             failures.append(f"{algorithm}: {exc}")
     else:

@@ -87,13 +87,13 @@ def test_shell_commands_are_refused(tmp_path):
     other = tmp_path / "exit.geo"
     other.write_text("Point(1) = {0,0,0};\nExit;\n")
     with pytest.raises(UnsafeGeometryError, match=r"exit\.geo:2: 'Exit'"):
-        load_geometry(other, allow_shell=True)
+        load_geometry(other)
 
 
-def test_allow_shell_runs_the_script(tmp_path):
+def test_trust_script_runs_the_script(tmp_path):
     geo = tmp_path / "shell.geo"
     geo.write_text(f'SystemCall "touch {tmp_path}/ran";\nSetFactory("OpenCASCADE");\nBox(1) = {{0,0,0,1,1,1}};\n')
-    c = load_geometry(geo, allow_shell=True)
+    c = load_geometry(geo, trust_script=True)
     assert c.volume == pytest.approx(1.0)
     assert (tmp_path / "ran").exists()
 

@@ -135,10 +135,9 @@ def _raw_tets(packing, algorithm: str) -> tuple[np.ndarray, np.ndarray]:
     """gmsh's tetrahedra on the packing's nodes before any optimisation: (points, tets)."""
     cloud = tetra._source_arrays(packing)[1]
     points = cloud["points"]
-    with gmsh_adapter.session():
-        vm = gmsh_adapter.mesh_on_nodes(points, cloud["boundary_triangles"], cloud["boundary_triangle_surface"],
-                                        np.flatnonzero(cloud["kind"] == 0), algorithm)
-    return points, vm.tets
+    raw, _ = gmsh_adapter.mesh_on_nodes(points, cloud["boundary_triangles"], cloud["boundary_triangle_surface"],
+                                        np.flatnonzero(cloud["kind"] == 0), algorithm, optimize=False)
+    return points, raw.tets
 
 
 def test_flips_raise_min_angle_and_keep_nodes(cube):
@@ -191,17 +190,13 @@ def test_poisson_error_bounded_and_decreasing(fem_vs_gmsh, geometries, cube):
     assert l2_f < 0.7 * l2_c and h1_f < h1_c
 
 
-def test_stl_packing_refused_clearly(bracket_stl):
+def test_sampled_wall_refused_clearly(bracket_stl):
     packing = packmesh.pack(bracket_stl, n=100, seed=0)
-    with pytest.raises(InputError, match="needs a CAD container"):
-        packmesh.mesh_packing(packing)
-
-
-def test_pack_tet_refuses_stl_before_packing(bracket_stl, tmp_path, capsys):
-    out = tmp_path / "b.vtu"
-    assert cli.main(["pack", str(bracket_stl), "-n", "50", "--quiet", "--tet", str(out)]) == 1
-    assert "needs a CAD container" in capsys.readouterr().err
-    assert not out.exists()
+    arrays = tetra._source_arrays(packing)[1]
+    arrays["boundary_triangles"] = np.zeros((0, 3), np.int64)  # what a sampled STL wall gives
+    arrays["boundary_triangle_surface"] = np.zeros(0, np.int32)
+    with pytest.raises(InputError, match="needs the surface triangulation"):
+        packmesh.mesh_packing(arrays)
 
 
 def test_duplicate_nodes_refused(cube):

@@ -1,0 +1,380 @@
+"""The one module that imports gmsh; it runs only in the gmsh worker process (packmesh/worker.py).
+
+gmsh's camelCase API stays in here. Each public job takes and returns plain data (paths,
+NumPy arrays, the dataclasses of :mod:`packmesh.gmsh_adapter`), so that the parent process
+sees nothing of gmsh. A loaded model stays loaded between jobs on the same file, inside one
+:func:`session`; a job on another file, or one that builds its own model, ends that session
+and starts a fresh one, so that options a script set never carry over to the next file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import gmsh
+import numpy as np
+
+from .errors import GeometryError
+from .gmsh_adapter import CAD_SUFFIXES, DISCRETE_SUFFIXES, ModelInfo, SurfaceMesh, VolumeMesh
+
+# Classification of a discrete surface (STL, .msh) into patches before reparametrisation, as in
+# gmsh's tutorial t13: an edge sharper than this dihedral angle (degrees) bounds a patch.
+_CLASSIFY_ANGLE_DEG = 40.0
+# 3D algorithms for a volume mesh on given nodes: HXT (10) is the faster and gives better
+# tetrahedra after optimisation, but may insert a Steiner point to recover the boundary, where
+# the classic Delaunay (1) often does not.
+TET_ALGORITHMS = {"hxt": 10, "delaunay": 1}
+
+# (path, trust_script, reparametrised, mtime_ns, size) of the model the open session holds.
+_loaded: tuple | None = None
+_session: contextlib.ExitStack | None = None
+
+
+@contextlib.contextmanager
+def session() -> Iterator[None]:
+    """A gmsh session that is always finalised, with gmsh's messages at warning level.
+
+    The worker's stdout is a log file, never the user's terminal: errors and warnings go
+    there, so that a gmsh that dies without raising still leaves its last error behind.
+    """
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 1)
+        gmsh.option.setNumber("General.Verbosity", 2)
+        gmsh.model.add("packmesh")
+        yield
+    finally:
+        gmsh.finalize()
+
+
+def _new_session() -> None:
+    """End the open session, if any, and start a fresh one."""
+    global _session, _loaded
+    end_session()
+    stack = contextlib.ExitStack()
+    stack.enter_context(session())
+    _session = stack
+
+
+def end_session() -> None:
+    global _session, _loaded
+    _loaded = None
+    if _session is not None:
+        stack, _session = _session, None
+        stack.close()
+
+
+def _key(path: Path, trust_script: bool, reparametrise: bool) -> tuple:
+    st = os.stat(path)
+    return (str(path), trust_script, reparametrise, st.st_mtime_ns, st.st_size)
+
+
+def _ensure_loaded(path: Path, trust_script: bool, reparametrise: bool = False) -> None:
+    """Have ``path`` loaded in the open session (and, for a surface mesh, reparametrised)."""
+    global _loaded
+    key = _key(path, trust_script, reparametrise)
+    if _loaded == key and _session is not None:
+        return
+    _new_session()
+    _read(path)
+    if reparametrise:
+        _reparametrise(path)
+    _loaded = key
+
+
+def _last_error(exc: Exception) -> str:
+    msg = str(exc).strip() or "gmsh failed"
+    return msg.splitlines()[-1]
+
+
+def _read(path: Path) -> None:
+    """Read ``path`` into the current model; STL and ``.msh`` surfaces with duplicate nodes merged."""
+    suffix = path.suffix.lower()
+    gmsh.logger.start()
+    try:
+        if suffix in DISCRETE_SUFFIXES:
+            gmsh.merge(str(path))
+            gmsh.model.mesh.removeDuplicateNodes()
+        else:
+            gmsh.open(str(path))
+        errors = [m for m in gmsh.logger.get() if m.startswith("Error")]
+    except Exception as exc:  # gmsh raises bare Exception
+        raise GeometryError(f"{path}: {_last_error(exc)}") from exc
+    finally:
+        gmsh.logger.stop()
+    if errors:
+        raise GeometryError(f"{path}: {errors[-1].removeprefix('Error: ').strip()}")
+    if not gmsh.model.getEntities():
+        kind = "surface mesh" if suffix in DISCRETE_SUFFIXES else "shape"
+        raise GeometryError(f"{path}: gmsh read no {kind} from the file (empty, or not a {suffix} file)")
+    if suffix in CAD_SUFFIXES and not gmsh.model.getEntities(3):
+        _sew_volume()
+
+
+def _sew_volume() -> None:
+    """Make a volume of the surfaces of a CAD file that has none (IGES often carries faces only)."""
+    surfaces = [t for _, t in gmsh.model.getEntities(2)]
+    if not surfaces:
+        return
+    try:
+        # sew the faces into shared edges first, then close the shell into a solid
+        gmsh.model.occ.healShapes([], 1e-6, True, True, True, True, True)
+        gmsh.model.occ.synchronize()
+        if not gmsh.model.getEntities(3):
+            loop = gmsh.model.occ.addSurfaceLoop([t for _, t in gmsh.model.getEntities(2)], sewing=True)
+            gmsh.model.occ.addVolume([loop])
+            gmsh.model.occ.synchronize()
+    except Exception:  # not a closed shell: the caller reports "no closed volume"
+        gmsh.model.occ.synchronize()
+
+
+def _reparametrise(path: Path) -> None:
+    """Split a discrete surface into patches at sharp edges and give each a parametrisation
+    (gmsh's classifySurfaces + createGeometry), so that gmsh can remesh it at any size."""
+    try:
+        gmsh.model.mesh.classifySurfaces(np.radians(_CLASSIFY_ANGLE_DEG), True, True, np.pi)
+        gmsh.model.mesh.createGeometry()
+    except Exception as exc:
+        raise GeometryError(f"{path}: gmsh could not reparametrise the surface: {_last_error(exc)}") from exc
+    if not gmsh.model.getEntities(2):
+        raise GeometryError(f"{path}: gmsh could not reparametrise the surface (no patches)")
+
+
+def describe(discrete: bool = False) -> ModelInfo:
+    """Describe the entities of the current model."""
+    volumes = [t for _, t in gmsh.model.getEntities(3)]
+    surfaces = [t for _, t in gmsh.model.getEntities(2)]
+    surface_volumes = {s: tuple(int(v) for v in gmsh.model.getAdjacencies(2, s)[0]) for s in surfaces}
+    groups = []
+    for dim, tag in gmsh.model.getPhysicalGroups():
+        name = gmsh.model.getPhysicalName(dim, tag)
+        ents = tuple(int(e) for e in gmsh.model.getEntitiesForPhysicalGroup(dim, tag))
+        groups.append((dim, tag, name, ents))
+    if gmsh.model.getEntities():
+        bbox = np.array(gmsh.model.getBoundingBox(-1, -1), dtype=float).reshape(2, 3)
+    else:
+        bbox = np.zeros((2, 3))
+    occ_volume = {}
+    for v in volumes:
+        try:
+            occ_volume[v] = float(gmsh.model.occ.getMass(3, v))
+        except Exception:  # not an OpenCASCADE entity: the caller measures the mesh instead
+            occ_volume = {}
+            break
+    return ModelInfo(volumes, surfaces, surface_volumes, groups, bbox, occ_volume, discrete)
+
+
+def load(path: str, trust_script: bool = False) -> tuple[ModelInfo, SurfaceMesh | None]:
+    """Job: read ``path`` and describe it; for an STL or ``.msh`` surface also its triangles."""
+    p = Path(path)
+    _ensure_loaded(p, trust_script)
+    discrete = p.suffix.lower() in DISCRETE_SUFFIXES
+    info = describe(discrete=discrete)
+    return info, (_collect_triangles([t for _, t in gmsh.model.getEntities(2)]) if discrete else None)
+
+
+def _reset_size_controls() -> None:
+    """Undo whatever the input file said about mesh sizes, fields, and element kinds."""
+    gmsh.model.mesh.clear()
+    gmsh.model.mesh.removeConstraints()
+    for tag in gmsh.model.mesh.field.list():
+        gmsh.model.mesh.field.remove(tag)
+    for name, value in (
+        ("Mesh.MeshSizeFromPoints", 0),
+        ("Mesh.MeshSizeFromParametricPoints", 0),
+        ("Mesh.MeshSizeExtendFromBoundary", 0),
+        ("Mesh.MeshSizeFactor", 1.0),
+        ("Mesh.RecombineAll", 0),
+        ("Mesh.ElementOrder", 1),
+        ("Mesh.SubdivisionAlgorithm", 0),
+        ("Mesh.Algorithm", 6),
+        ("Mesh.CompoundClassify", 1),
+    ):
+        gmsh.option.setNumber(name, value)
+
+
+def mesh_surfaces(
+    path: str,
+    size: float,
+    surfaces: list[int] | None = None,
+    curvature: int = 0,
+    size_min: float | None = None,
+    trust_script: bool = False,
+    reparametrise: bool = False,
+) -> SurfaceMesh:
+    """Job: mesh all surfaces of ``path`` with triangles of size ``size``; return those of ``surfaces``.
+
+    With ``curvature`` > 0 the size also follows curvature (that many elements per 2 pi),
+    bounded below by ``size_min``; otherwise the size is exactly ``size`` everywhere, whatever
+    the file asked for. ``reparametrise`` first makes an STL / ``.msh`` surface remeshable.
+    """
+    _ensure_loaded(Path(path), trust_script, reparametrise)
+    _reset_size_controls()
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", curvature)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", size if size_min is None else size_min)
+    try:
+        gmsh.model.mesh.generate(2)
+    except Exception as exc:
+        raise GeometryError(f"{path}: surface meshing failed: {_last_error(exc)}") from exc
+    if surfaces is None:
+        surfaces = [t for _, t in gmsh.model.getEntities(2)]
+    return _collect_triangles(surfaces)
+
+
+def _collect_triangles(surfaces: list[int]) -> SurfaceMesh:
+    node_tags, coords, _ = gmsh.model.mesh.getNodes()
+    coords = coords.reshape(-1, 3)
+    lookup = np.full(int(node_tags.max()) + 1 if len(node_tags) else 1, -1, dtype=np.int64)
+    lookup[node_tags.astype(np.int64)] = np.arange(len(node_tags))
+    tris, owner = [], []
+    for s in surfaces:
+        types, _, nodes = gmsh.model.mesh.getElements(2, s)
+        for etype, enodes in zip(types, nodes):
+            if etype != 2:  # linear triangles only; anything else was switched off above
+                raise GeometryError(f"surface {s}: unexpected element type {etype}")
+            t = lookup[enodes.astype(np.int64)].reshape(-1, 3)
+            tris.append(t)
+            owner.append(np.full(len(t), s, dtype=np.int32))
+    if not tris:
+        return SurfaceMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int32))
+    triangles = np.concatenate(tris)
+    used, inverse = np.unique(triangles, return_inverse=True)
+    return SurfaceMesh(coords[used].copy(), inverse.reshape(-1, 3), np.concatenate(owner))
+
+
+def _add_discrete_surfaces(points: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray) -> list[int]:
+    """Add one discrete surface per tag in ``triangle_surface``; node tag = point index + 1.
+
+    Each boundary node is added once, to the first surface that uses it; elements may refer to
+    nodes of other entities, so shared edges need no duplicated nodes.
+    """
+    tags = sorted(int(s) for s in np.unique(triangle_surface))
+    owned = np.zeros(len(points), dtype=bool)
+    next_element = 1
+    for s in tags:
+        gmsh.model.addDiscreteEntity(2, s)
+    for s in tags:
+        tri = triangles[triangle_surface == s]
+        nodes = np.unique(tri)
+        new = nodes[~owned[nodes]]
+        owned[new] = True
+        gmsh.model.mesh.addNodes(2, s, (new + 1).tolist(), points[new].ravel().tolist())
+    for s in tags:
+        tri = triangles[triangle_surface == s]
+        elements = list(range(next_element, next_element + len(tri)))
+        gmsh.model.mesh.addElementsByType(s, 2, elements, (tri + 1).ravel().tolist())
+        next_element += len(tri)
+    return tags
+
+
+def _embed_points(points: np.ndarray, embedded: np.ndarray, volume: int) -> None:
+    """Embed the nodes ``embedded`` (indices into ``points``) in ``volume`` as fixed points."""
+    tags = (embedded + 1).tolist()
+    for tag in tags:
+        gmsh.model.addDiscreteEntity(0, tag)
+        gmsh.model.mesh.addNodes(0, tag, [tag], points[tag - 1].tolist())
+    gmsh.model.mesh.embed(0, tags, 3, volume)
+
+
+def mesh_on_nodes(
+    points: np.ndarray,
+    triangles: np.ndarray,
+    triangle_surface: np.ndarray,
+    embedded: np.ndarray,
+    algorithm: str = "hxt",
+    optimize: bool = True,
+) -> tuple[VolumeMesh, VolumeMesh | None]:
+    """Job: tetrahedralise the region bounded by ``triangles`` with exactly the given nodes.
+
+    points: (N, 3); triangles: (T, 3) indices into ``points``, a closed conforming surface;
+    triangle_surface: (T,) surface tag of each triangle; embedded: (K,) indices of the interior
+    nodes. gmsh meshes the volume of the surface loop with the interior nodes embedded and a
+    mesh size so large that it refines nothing, and no optimisation; with ``optimize`` gmsh's
+    default tetrahedron optimiser then runs on that mesh. Returns (raw mesh, optimised mesh or
+    None). Raises GeometryError if gmsh fails or adds or moves a node.
+    """
+    _new_session()
+    try:
+        surfaces = _add_discrete_surfaces(points, triangles, triangle_surface)
+        loop = gmsh.model.geo.addSurfaceLoop(surfaces)
+        volume = gmsh.model.geo.addVolume([loop])
+        gmsh.model.geo.synchronize()
+        _embed_points(points, embedded, volume)
+        for name, value in (
+            ("Mesh.MeshSizeExtendFromBoundary", 0),
+            ("Mesh.MeshSizeFromPoints", 0),
+            ("Mesh.MeshSizeFromCurvature", 0),
+            ("Mesh.MeshSizeMin", 1e22),
+            ("Mesh.MeshSizeMax", 1e22),
+            ("Mesh.Algorithm3D", TET_ALGORITHMS[algorithm]),
+            ("Mesh.Optimize", 0),
+            ("Mesh.OptimizeNetgen", 0),
+            ("Mesh.Renumber", 0),  # keep node tag = point index + 1
+            ("Mesh.ElementOrder", 1),
+        ):
+            gmsh.option.setNumber(name, value)
+        try:
+            gmsh.model.mesh.generate(3)
+        except Exception as exc:
+            raise GeometryError(f"volume meshing failed: {_last_error(exc)}") from exc
+        raw = _tets_on(points)
+        if not optimize:
+            return raw, None
+        try:
+            gmsh.model.mesh.optimize("")
+        except Exception as exc:
+            raise GeometryError(f"mesh optimisation failed: {_last_error(exc)}") from exc
+        return raw, _tets_on(points)
+    finally:
+        end_session()
+
+
+def _tets_on(points: np.ndarray) -> VolumeMesh:
+    """The current model's tetrahedra, after checking that its nodes are exactly ``points``
+    (node tag = index + 1): none added, none moved."""
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    if len(tags) != len(points) or int(tags.max()) > len(points):
+        raise GeometryError(f"gmsh added {len(tags) - len(points)} nodes of its own to recover the boundary")
+    order = np.argsort(tags)
+    if not np.array_equal(coords.reshape(-1, 3)[order], points):
+        raise GeometryError("gmsh moved nodes while meshing the volume")
+    types, _, nodes = gmsh.model.mesh.getElements(3)
+    if 4 not in list(types):
+        raise GeometryError("gmsh made no tetrahedra (is the surface closed?)")
+    tets = nodes[list(types).index(4)].astype(np.int64).reshape(-1, 4) - 1
+    return VolumeMesh(points, tets)
+
+
+def mesh_volume(path: str, size: float, trust_script: bool = False) -> VolumeMesh:
+    """Job: gmsh's own default 3D mesh of the geometry file ``path`` at uniform size ``size`` (a
+    reference for comparisons, not packmesh's mesh).
+
+    Only the nodes used by tetrahedra are kept; ``on_wall`` marks those of surface triangles.
+    """
+    _ensure_loaded(Path(path), trust_script)
+    _reset_size_controls()
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", 0.0)
+    try:
+        gmsh.model.mesh.generate(3)
+    except Exception as exc:
+        raise GeometryError(f"{path}: volume meshing failed: {_last_error(exc)}") from exc
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    lookup = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+    lookup[tags.astype(np.int64)] = np.arange(len(tags))
+    _, tet_nodes = gmsh.model.mesh.getElementsByType(4)
+    _, tri_nodes = gmsh.model.mesh.getElementsByType(2)
+    tets = lookup[tet_nodes.astype(np.int64)].reshape(-1, 4)
+    used, inverse = np.unique(tets, return_inverse=True)
+    on_wall = np.zeros(len(tags), dtype=bool)
+    on_wall[lookup[tri_nodes.astype(np.int64)]] = True
+    return VolumeMesh(coords.reshape(-1, 3)[used].copy(), inverse.reshape(-1, 4), on_wall[used])
+
+
+# The jobs the worker runs, by name.
+JOBS = {"load": load, "mesh_surfaces": mesh_surfaces, "mesh_on_nodes": mesh_on_nodes, "mesh_volume": mesh_volume}
