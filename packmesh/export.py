@@ -181,7 +181,7 @@ def read_packing(path: str | Path) -> dict[str, np.ndarray]:
     except InputError:
         raise
     except Exception as exc:  # any failure to parse the untrusted bytes (zip, zlib, npy header, size)
-        raise InputError(f"{path}: {packing_file.read_error(exc)}") from exc
+        raise InputError(f"{path}: {packing_file.read_error(exc, path)}") from exc
     missing = [k for k in ("points", "kind", "radius") if k not in cloud]
     if missing:
         raise InputError(f"{path}: not a packing file: missing {', '.join(missing)}")

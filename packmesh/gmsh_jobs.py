@@ -28,7 +28,7 @@ _CLASSIFY_ANGLE_DEG = 40.0
 # the classic Delaunay (1) often does not.
 TET_ALGORITHMS = {"hxt": 10, "delaunay": 1}
 
-# (path, trust_script, reparametrised, mtime_ns, size) of the model the open session holds.
+# (path, trust_script, reparametrised, mtime_ns, size, meshed) of the model the open session holds.
 _loaded: tuple | None = None
 _session: contextlib.ExitStack | None = None
 
@@ -68,8 +68,9 @@ def end_session() -> None:
 
 
 def _key(path: Path, trust_script: bool, reparametrise: bool) -> tuple:
+    """What identifies a loaded model; the last item says whether a remesh has used it."""
     st = os.stat(path)
-    return (str(path), trust_script, reparametrise, st.st_mtime_ns, st.st_size)
+    return (str(path), trust_script, reparametrise, st.st_mtime_ns, st.st_size, False)
 
 
 def _ensure_loaded(path: Path, trust_script: bool, reparametrise: bool = False) -> None:
@@ -176,9 +177,11 @@ def load(path: str, trust_script: bool = False) -> tuple[ModelInfo, SurfaceMesh 
     return info, (_collect_triangles([t for _, t in gmsh.model.getEntities(2)]) if discrete else None)
 
 
-def _reset_size_controls() -> None:
-    """Undo whatever the input file said about mesh sizes, fields, and element kinds."""
-    gmsh.model.mesh.clear()
+def _reset_size_controls(clear: bool = True) -> None:
+    """Undo whatever the input file said about mesh sizes, fields, and element kinds; with
+    ``clear``, also remove the current mesh."""
+    if clear:
+        gmsh.model.mesh.clear()
     gmsh.model.mesh.removeConstraints()
     for tag in gmsh.model.mesh.field.list():
         gmsh.model.mesh.field.remove(tag)
@@ -211,8 +214,15 @@ def mesh_surfaces(
     bounded below by ``size_min``; otherwise the size is exactly ``size`` everywhere, whatever
     the file asked for. ``reparametrise`` first makes an STL / ``.msh`` surface remeshable.
     """
+    global _loaded
+    if reparametrise and _loaded is not None and _loaded[-1]:
+        # clearing a reparametrised surface's mesh leaves gmsh remeshing it very slowly (t13_data.stl:
+        # minutes instead of seconds), so each remesh starts from the file again
+        _loaded = None
     _ensure_loaded(Path(path), trust_script, reparametrise)
-    _reset_size_controls()
+    _reset_size_controls(clear=not reparametrise)
+    if reparametrise:
+        _loaded = (*_loaded[:-1], True)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", curvature)
     gmsh.option.setNumber("Mesh.MeshSizeMax", size)
     gmsh.option.setNumber("Mesh.MeshSizeMin", size if size_min is None else size_min)

@@ -40,8 +40,14 @@ _INT32 = np.iinfo(np.int32)
 _FLAT = 1e-9
 
 
-def read_error(exc: Exception) -> str:
-    """A one-line reason for an exception raised while reading an ``.npz``'s bytes."""
+def read_error(exc: Exception, path: str | Path) -> str:
+    """A one-line reason for an exception raised while reading the ``.npz`` file ``path``."""
+    try:
+        is_zip = zipfile.is_zipfile(path)
+    except OSError:
+        is_zip = False
+    if not is_zip:
+        return "not a readable .npz file (not a zip archive, or truncated)"
     if isinstance(exc, zipfile.BadZipFile | EOFError) or "truncated" in str(exc).lower():
         return "not a readable .npz file (not a zip archive, or truncated)"
     if isinstance(exc, zlib.error):

@@ -158,7 +158,8 @@ def resolve_count(container: Container, n: int | None, radius: float | None, phi
     if radius is not None:
         if not radius > 0:
             raise InputError(f"radius must be positive, got {radius}")
-        count = phi * container.volume / (4.0 / 3.0 * math.pi * radius**3)
+        ball = 4.0 / 3.0 * math.pi * radius**3
+        count = phi * container.volume / ball if ball > 0 else math.inf
         if not math.isfinite(count) or count > 1e15:
             raise InputError(f"radius {radius} is far too small for this container (about {count:.3g} spheres)")
         n = max(1, round(count))

@@ -1,0 +1,277 @@
+"""gmsh in its worker process: deadlines, exits, aborts, crashes, signals, no gmsh in the parent,
+and STL containers remeshed by gmsh's reparametrisation."""
+
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import packmesh
+from packmesh import gmsh_adapter, tetra, worker
+from packmesh.cli import main
+from packmesh.errors import GmshError, GmshTimeoutError
+
+TUTORIALS = Path(sys.prefix) / "share" / "doc" / "gmsh" / "tutorials"
+BOX = 'SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 1};\n'
+LOOP = BOX + "For i In {1:1e12}\n  x = i;\nEndFor\n"
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _packmesh(args, tmp_path, **kwargs) -> subprocess.Popen:
+    env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir(exist_ok=True)
+    return subprocess.Popen([sys.executable, "-m", "packmesh", *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def test_hanging_script_stops_at_the_deadline(tmp_path, capsys):
+    geo = tmp_path / "loop.geo"
+    geo.write_text(LOOP)
+    with pytest.raises(GmshTimeoutError, match=r"loop\.geo: gmsh did not finish the reading of the file within 2 s"):
+        packmesh.load_geometry(geo, gmsh_timeout=2)
+    assert main(["pack", str(geo), "-n", "50", "--quiet", "--gmsh-timeout", "2", "-o", str(tmp_path / "a.npz")]) == 1
+    assert "within 2 s" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "a.npz").exists()
+
+
+def test_curvature_sizing_of_t5_is_bounded(tmp_path, capsys):
+    t5 = TUTORIALS / "t5.geo"
+    if not t5.exists():
+        pytest.skip(f"gmsh's tutorials are not installed at {TUTORIALS}")
+    code = main(["pack", str(t5), "-n", "100", "--quiet", "--gmsh-timeout", "3", "-o", str(tmp_path / "t5.npz")])
+    err = capsys.readouterr().err
+    # t5 either meshes within the deadline or is stopped at it; never a hang
+    assert code in (0, 1, 3)
+    if code == 1:
+        assert "t5.geo" in _one_line(err)
+
+
+@pytest.mark.parametrize(
+    "script, message",
+    [
+        (BOX + "Exit;\n", "exit status 0"),
+        ("General.AbortOnError = 4;\n" + BOX + 'Error("stop here");\n', "stop here"),
+        (BOX + "General.AbortOnError = 2;\nPoint(1) = {0, 0, 0};\nPoint(1) = {1, 0, 0};\nPoint(1) = {2, 0, 0};\n"
+               'Error("again");\n', "again"),
+    ],
+)
+def test_exit_and_abort_are_one_line_errors(tmp_path, capsys, script, message):
+    geo = tmp_path / "s.geo"
+    geo.write_text(script)
+    assert main(["pack", str(geo), "-n", "50", "--quiet", "--trust-script", "-o", str(tmp_path / "a.npz")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    # the warning that the check is skipped, then the error
+    assert len(err) == 2 and "safety check is skipped" in err[0], err
+    assert err[1].startswith("packmesh: error: ") and "s.geo" in err[1] and message in err[1], err
+    assert not (tmp_path / "a.npz").exists()
+
+
+def test_error_in_script_is_reported(tmp_path):
+    geo = tmp_path / "e.geo"
+    geo.write_text(BOX + 'Error("broken model");\n')
+    with pytest.raises(packmesh.GeometryError, match="e.geo: broken model"):
+        packmesh.load_geometry(geo)
+
+
+def test_crash_is_reported_and_worker_restarts(tmp_path, geometries):
+    geo = tmp_path / "crash.geo"
+    # the worker is the shell's parent: SIGSEGV it while gmsh reads the file
+    geo.write_text('SystemCall "kill -SEGV $PPID";\n' + BOX)
+    with pytest.raises(GmshError, match=r"crash\.geo: gmsh crashed \(SIGSEGV\) during the reading of the file"):
+        packmesh.load_geometry(geo, trust_script=True)
+    assert worker.shared().pid is None
+    assert packmesh.load_geometry(geometries / "cube.geo").volume == pytest.approx(1.0)
+
+
+def test_worker_is_reused_and_restarted_after_failure(tmp_path, geometries):
+    packmesh.load_geometry(geometries / "cube.geo")
+    pid = worker.shared().pid
+    packmesh.load_geometry(geometries / "bracket.geo")
+    assert worker.shared().pid == pid
+    geo = tmp_path / "loop.geo"
+    geo.write_text(LOOP)
+    with pytest.raises(GmshTimeoutError):
+        packmesh.load_geometry(geo, gmsh_timeout=1)
+    assert worker.shared().pid is None and not _alive(pid)
+    packmesh.load_geometry(geometries / "cube.geo")
+    assert worker.shared().pid not in (None, pid)
+
+
+def test_reply_unpickler_refuses_code():
+    evil = pickle.dumps(("ok", os.system))
+    with pytest.raises(pickle.UnpicklingError, match="refusing"):
+        worker._ReplyUnpickler(__import__("io").BytesIO(evil)).load()
+    ok = pickle.dumps(("ok", gmsh_adapter.SurfaceMesh(np.zeros((2, 3)), np.zeros((0, 3), np.int64), np.zeros(0))))
+    assert worker._ReplyUnpickler(__import__("io").BytesIO(ok)).load()[1].nodes.shape == (2, 3)
+
+
+def test_parent_never_imports_gmsh(geometries, tmp_path):
+    code = (
+        "import sys, packmesh, packmesh.cli\n"
+        f"p = packmesh.pack({str(geometries / 'cube.geo')!r}, 40, seed=0)\n"
+        "m = packmesh.mesh_packing(p)\n"
+        "assert p.report['converged'] and len(m.tets) > 0\n"
+        "print(sorted(k for k in sys.modules if k == 'gmsh' or k.startswith('gmsh.')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_gmsh_chatter_stays_off_stdout(tmp_path, capfd):
+    bad = tmp_path / "bad.step"
+    bad.write_text("ISO-10303-21;\nHEADER;\nthis is not STEP\nENDSEC;\n")
+    assert main(["pack", str(bad), "-n", "20", "--quiet"]) == 1
+    out, err = capfd.readouterr()
+    assert out == ""
+    assert "bad.step" in _one_line(err)
+
+
+def test_sigterm_during_gmsh_kills_the_worker(tmp_path):
+    (tmp_path / "loop.geo").write_text(LOOP)
+    proc = _packmesh(["pack", "loop.geo", "-n", "50", "--quiet", "--gmsh-timeout", "300", "-o", "a.vtu"], tmp_path)
+    child = _wait_for_child(proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert "stopped by SIGTERM" in _one_line(err)
+    assert not _alive(child)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["loop.geo", "tmp"]
+    assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def test_ctrl_c_during_gmsh_kills_the_worker(tmp_path):
+    (tmp_path / "loop.geo").write_text(LOOP)
+    proc = _packmesh(["info", "loop.geo", "--gmsh-timeout", "300"], tmp_path)
+    child = _wait_for_child(proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in _one_line(err)
+    assert not _alive(child)
+    assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def _wait_for_child(proc: subprocess.Popen, limit: float = 120.0) -> int:
+    """The pid of ``proc``'s gmsh worker, once it has run a little; fails if it never appears."""
+    end = time.monotonic() + limit
+    while time.monotonic() < end:
+        kids = _children(proc.pid)
+        if kids:
+            time.sleep(1.0)  # let the worker reach gmsh
+            return kids[0]
+        if proc.poll() is not None:
+            raise AssertionError(f"packmesh ended before its worker started: {proc.communicate()}")
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("no gmsh worker appeared")
+
+
+WRITE_AND_SIGNAL = """
+import os, signal, sys
+from packmesh import cli, export
+
+original = export._WRITERS[".vtu"]
+
+def slow_writer(path, cloud):
+    original(path, cloud)
+    os.kill(os.getpid(), signal.SIGTERM)  # arrives while the temporary file exists
+    raise AssertionError("the signal did not interrupt the write")
+
+export._WRITERS[".vtu"] = slow_writer
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_sigterm_during_the_write_leaves_no_temporary_file(tmp_path, geometries):
+    (tmp_path / "w.py").write_text(WRITE_AND_SIGNAL)
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "w.py", "pack", str(geometries / "cube.geo"), "-n", "30", "--quiet",
+                          "-o", "cloud.vtu"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 128 + signal.SIGTERM, out.stderr
+    assert "stopped by SIGTERM" in _one_line(out.stderr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.py"]
+
+
+def _cube_stl(path: Path, offset=(0.0, 0.0, 0.0), size: float = 1.0) -> Path:
+    """An ASCII STL of a cube: 12 outward triangles."""
+    v = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * size + offset
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    lines = ["solid cube"]
+    for a, b, c, d in quads:
+        for tri in ((a, b, c), (a, c, d)):
+            lines += ["facet normal 0 0 0", "outer loop"] + [f"vertex {' '.join(map(repr, v[i]))}" for i in tri]
+            lines += ["endloop", "endfacet"]
+    path.write_text("\n".join(lines + ["endsolid cube"]) + "\n")
+    return path
+
+
+def _check_stl_packing(packing, volume: float) -> None:
+    rep = packing.report
+    assert rep["converged"] and rep["n_outside"] == 0
+    assert rep["boundary_method"] == "gmsh surface mesh of the reparametrised surface"
+    assert len(packing.boundary.triangles) > 0
+    mesh = tetra.mesh_packing(packing)
+    assert mesh.report["n_nodes_used"] == len(packing.centres) + len(packing.boundary)
+    assert tetra.tet_volumes(mesh.points, mesh.tets).sum() == pytest.approx(volume, rel=0.02)
+
+
+def test_stl_cube_gets_a_gmsh_boundary_and_tetrahedra(tmp_path):
+    stl = _cube_stl(tmp_path / "cube.stl")
+    packing = packmesh.pack(stl, 200, seed=1)
+    _check_stl_packing(packing, 1.0)
+    b = packing.boundary.points
+    # every boundary node lies on a face of the cube
+    assert np.all(np.min(np.minimum(np.abs(b), np.abs(b - 1.0)), axis=1) < 1e-9)
+    # the classification splits the cube into its six faces
+    assert len(np.unique(packing.boundary.triangle_surface)) == 6
+
+
+def test_t13_stl_packs_and_tetrahedralises(tmp_path):
+    stl = TUTORIALS / "t13_data.stl"
+    if not stl.exists():
+        pytest.skip(f"gmsh's tutorials are not installed at {TUTORIALS}")
+    container = packmesh.load_geometry(stl)
+    packing = packmesh.pack(container, 300, seed=0)
+    _check_stl_packing(packing, container.volume)
+    assert container.contains(packing.centres).all()
+
+
+def test_cli_pack_tet_of_an_stl(tmp_path, capsys):
+    stl = _cube_stl(tmp_path / "cube.stl")
+    out = tmp_path / "cube.vtu"
+    assert main(["pack", str(stl), "-n", "60", "--quiet", "--tet", str(out)]) == 0
+    assert out.exists()
+    assert "gmsh algorithm / flips" in capsys.readouterr().out
