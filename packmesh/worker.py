@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import atexit
 import io
+import json
 import os
 import pickle
 import re
@@ -44,9 +45,12 @@ DEFAULT_TIMEOUT = 120.0
 _MEMORY_SHARE = 0.9
 _HEADER = struct.Struct("<Q")
 # The child imports only the modules it needs: the package's __init__ would load the packing
-# engine (numba), which takes seconds and which the child never uses.
+# engine (numba), which takes seconds and which the child never uses. It runs without the site
+# module (``-S``, which costs tens of milliseconds of .pth processing) on the parent's absolute
+# import path instead.
 _BOOT = (
-    "import sys, types\n"
+    "import json, sys, types\n"
+    "sys.path[:0] = json.loads(sys.argv[5])\n"
     "pkg = types.ModuleType('packmesh')\n"
     "pkg.__path__ = [sys.argv[1]]\n"
     "sys.modules['packmesh'] = pkg\n"
@@ -140,10 +144,11 @@ class Worker:
         reply_r, reply_w = os.pipe()
         memory = int(_MEMORY_SHARE * _available_memory())
         package = str(Path(__file__).resolve().parent)
+        search = json.dumps([p for p in sys.path if p and os.path.isabs(p)])
         try:
             with open(self.folder / "gmsh.log", "wb") as log:
                 self.proc = subprocess.Popen(
-                    [sys.executable, "-c", _BOOT, package, str(job_r), str(reply_w), str(memory)],
+                    [sys.executable, "-S", "-c", _BOOT, package, str(job_r), str(reply_w), str(memory), search],
                     stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, cwd=self.folder,
                     pass_fds=(job_r, reply_w), start_new_session=True,
                 )

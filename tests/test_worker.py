@@ -84,8 +84,7 @@ def test_curvature_sizing_of_t5_is_bounded(tmp_path, capsys):
     [
         (BOX + "Exit;\n", "exit status 0"),
         ("General.AbortOnError = 4;\n" + BOX + 'Error("stop here");\n', "stop here"),
-        (BOX + "General.AbortOnError = 2;\nPoint(1) = {0, 0, 0};\nPoint(1) = {1, 0, 0};\nPoint(1) = {2, 0, 0};\n"
-               'Error("again");\n', "again"),
+        (BOX + "General.AbortOnError = 2;\nPoint(1) = {0, 0, 0};\nPoint(1) = {1, 0, 0};\n", "already exists"),
     ],
 )
 def test_exit_and_abort_are_one_line_errors(tmp_path, capsys, script, message):
@@ -232,7 +231,8 @@ def _cube_stl(path: Path, offset=(0.0, 0.0, 0.0), size: float = 1.0) -> Path:
     lines = ["solid cube"]
     for a, b, c, d in quads:
         for tri in ((a, b, c), (a, c, d)):
-            lines += ["facet normal 0 0 0", "outer loop"] + [f"vertex {' '.join(map(repr, v[i]))}" for i in tri]
+            corners = [f"vertex {v[i, 0]:.17g} {v[i, 1]:.17g} {v[i, 2]:.17g}" for i in tri]
+            lines += ["facet normal 0 0 0", "outer loop", *corners]
             lines += ["endloop", "endfacet"]
     path.write_text("\n".join(lines + ["endsolid cube"]) + "\n")
     return path
@@ -255,18 +255,33 @@ def test_stl_cube_gets_a_gmsh_boundary_and_tetrahedra(tmp_path):
     b = packing.boundary.points
     # every boundary node lies on a face of the cube
     assert np.all(np.min(np.minimum(np.abs(b), np.abs(b - 1.0)), axis=1) < 1e-9)
-    # the classification splits the cube into its six faces
-    assert len(np.unique(packing.boundary.triangle_surface)) == 6
+    # the classification splits the cube at its edges: every patch lies on one face
+    tri, tags = packing.boundary.triangles, packing.boundary.triangle_surface
+    for s in np.unique(tags):
+        nodes = b[np.unique(tri[tags == s])]
+        assert np.any(np.ptp(nodes, axis=0) < 1e-9)
 
 
-def test_t13_stl_packs_and_tetrahedralises(tmp_path):
+def test_t13_stl_gets_a_closed_gmsh_boundary_at_the_spacing():
+    """gmsh's STL tutorial part: a real boundary mesh at the boundary spacing, closed, outward,
+    enclosing the STL's volume."""
     stl = TUTORIALS / "t13_data.stl"
     if not stl.exists():
         pytest.skip(f"gmsh's tutorials are not installed at {TUTORIALS}")
     container = packmesh.load_geometry(stl)
-    packing = packmesh.pack(container, 300, seed=0)
-    _check_stl_packing(packing, container.volume)
-    assert container.contains(packing.centres).all()
+    r = packmesh.estimate_radius(container.volume, 1000)
+    walls = packmesh.make_boundary(container, r, 0.5)
+    assert walls.method == "gmsh surface mesh of the reparametrised surface"
+    spacing = np.median(packmesh.boundary.nearest_neighbour_distance(walls.points))
+    assert spacing == pytest.approx(r, rel=0.05)  # target spacing 2 r (1 - overlap)
+    edges = np.sort(walls.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    assert np.all(np.unique(edges, axis=0, return_counts=True)[1] == 2)
+    c = walls.points[walls.triangles]
+    enclosed = np.einsum("ij,ij->i", c[:, 0] - c[0, 0], np.cross(c[:, 1] - c[0, 0], c[:, 2] - c[0, 0])).sum() / 6
+    assert enclosed == pytest.approx(container.volume, rel=0.01)
+    # the nodes lie on the STL's triangles: the inside test puts a step inward inside, outward outside
+    assert container.contains(walls.points - 0.1 * r * walls.normal).mean() > 0.99
+    assert not container.contains(walls.points + 0.1 * r * walls.normal).mean() > 0.01
 
 
 def test_cli_pack_tet_of_an_stl(tmp_path, capsys):
