@@ -147,7 +147,8 @@ def test_quality_cli_report(packing, tmp_path, capsys):
 
 
 def test_quality_cli_bad_inputs(geometries, tmp_path, capsys):
-    np.savez(tmp_path / "bare.npz", points=np.zeros((3, 3)), kind=np.zeros(3, np.int8), radius=np.ones(3))
+    np.savez(tmp_path / "bare.npz", points=np.eye(4, 3) + [0.1, 0.2, 0.3], kind=np.array([0, 0, 1, 1], np.int8),
+             radius=np.ones(4))
     (tmp_path / "junk.npz").write_text("not a zip\n")
     report = str(tmp_path / "r.json")
     for argv, message in (

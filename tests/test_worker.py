@@ -290,3 +290,13 @@ def test_cli_pack_tet_of_an_stl(tmp_path, capsys):
     assert main(["pack", str(stl), "-n", "60", "--quiet", "--tet", str(out)]) == 0
     assert out.exists()
     assert "gmsh algorithm / flips" in capsys.readouterr().out
+
+
+def test_example_worker_overhead(capsys):
+    import runpy
+
+    example = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "worker_overhead.py"))
+    result = example["main"](["--repeat", "1"])
+    assert set(result["times"]) == {"in-process", "worker"}
+    assert all(len(t) == 1 and t[0] > 0 for t in result["times"].values())
+    assert "overhead of the worker" in capsys.readouterr().out
