@@ -71,12 +71,12 @@ def test_curvature_sizing_of_t5_is_bounded(tmp_path, capsys):
     t5 = TUTORIALS / "t5.geo"
     if not t5.exists():
         pytest.skip(f"gmsh's tutorials are not installed at {TUTORIALS}")
-    code = main(["pack", str(t5), "-n", "100", "--quiet", "--gmsh-timeout", "3", "-o", str(tmp_path / "t5.npz")])
-    err = capsys.readouterr().err
-    # t5 either meshes within the deadline or is stopped at it; never a hang
-    assert code in (0, 1, 3)
-    if code == 1:
-        assert "t5.geo" in _one_line(err)
+    out = tmp_path / "t5.npz"
+    # gmsh's curvature sizing of t5 does not return (issue 13); the deadline ends it
+    assert main(["pack", str(t5), "-n", "100", "--quiet", "--gmsh-timeout", "3", "-o", str(out)]) == 1
+    err = _one_line(capsys.readouterr().err)
+    assert "t5.geo: gmsh did not finish the reference surface mesh within 3 s" in err, err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(
