@@ -8,28 +8,17 @@ process, before gmsh sees them: their kind, and a ``.geo`` script's commands.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from . import files, worker
-from .errors import GeometryError, UnsafeGeometryError
+from . import files, geo_script, worker
+from .errors import GeometryError
 
 CAD_SUFFIXES = {".step", ".stp", ".brep", ".iges", ".igs"}
 DISCRETE_SUFFIXES = {".stl", ".msh"}
 SUPPORTED_SUFFIXES = {".geo"} | CAD_SUFFIXES | DISCRETE_SUFFIXES
-
-# gmsh script commands that start other programs; and ``Exit``, which would end the host process.
-_SHELL_COMMANDS = ("System", "SystemCall", "NonBlockingSystemCall", "NonBlockingSystem", "OnelabRun")
-_SHELL_RE = re.compile(r"\b(" + "|".join(_SHELL_COMMANDS) + r")\b")
-_SOLVER_RE = re.compile(r"\bSolver\s*\.\s*(Executable|RemoteLogin)\w*")
-_EXIT_RE = re.compile(r"\bExit\b")
-_INCLUDE_RE = re.compile(r"\b(Include|Merge|MergeWithBoundingBox)\s*\"([^\"]*)\"")
-# A merged file of these kinds is run by gmsh as a ONELAB client.
-_EXECUTABLE_SUFFIXES = {".py", ".sh", ".exe", ".bat", ".pro", ""}
-
 
 @dataclass
 class VolumeMesh:
@@ -72,74 +61,6 @@ class SurfaceMesh:
     triangle_surface: np.ndarray
 
 
-def _strip_comments(text: str) -> str:
-    """Blank out comments and string contents, keeping line numbers and quotes in place."""
-    out = []
-    i, n = 0, len(text)
-    while i < n:
-        c = text[i]
-        if text.startswith("//", i):
-            j = text.find("\n", i)
-            j = n if j < 0 else j
-            out.append(" " * (j - i))
-            i = j
-        elif text.startswith("/*", i):
-            j = text.find("*/", i + 2)
-            j = n if j < 0 else j + 2
-            out.append(re.sub(r"[^\n]", " ", text[i:j]))
-            i = j
-        elif c == '"':
-            j = i + 1
-            while j < n and text[j] != '"' and text[j] != "\n":
-                j += 2 if text[j] == "\\" else 1
-            out.append('"' + re.sub(r"[^\n]", " ", text[i + 1 : j]) + ('"' if j < n else ""))
-            i = j + 1
-        else:
-            out.append(c)
-            i += 1
-    return "".join(out)
-
-
-def check_geo_script(path: Path, trust_script: bool = False, _seen: set[Path] | None = None) -> None:
-    """Refuse a ``.geo`` script (and the files it includes) that would run other programs.
-
-    Raises UnsafeGeometryError naming the file and line. ``trust_script`` skips the check.
-    """
-    if trust_script:
-        return
-    seen = _seen if _seen is not None else set()
-    path = path.resolve()
-    if path in seen:
-        return
-    seen.add(path)
-    try:
-        text = path.read_text(errors="replace")
-    except OSError as exc:
-        raise GeometryError(f"{path}: cannot read ({exc.strerror})") from exc
-    code = _strip_comments(text)
-    for lineno, (line, raw) in enumerate(zip(code.splitlines(), text.splitlines()), start=1):
-        if _EXIT_RE.search(line):
-            raise UnsafeGeometryError(f"{path}:{lineno}: 'Exit' would end the program; remove it")
-        m = _SHELL_RE.search(line) or _SOLVER_RE.search(line)
-        if m:
-            raise UnsafeGeometryError(
-                f"{path}:{lineno}: refusing to run '{m.group(0)}' (the script runs other "
-                "programs); pass --trust-script to permit it"
-            )
-        for m in _INCLUDE_RE.finditer(line):
-            start = m.start(2)
-            name = raw[start : raw.find('"', start)]
-            target = (path.parent / name).resolve()
-            if target.suffix.lower() == ".geo":
-                check_geo_script(target, False, seen)
-            elif target.suffix.lower() in _EXECUTABLE_SUFFIXES:
-                raise UnsafeGeometryError(
-                    f"{path}:{lineno}: refusing to merge '{name}', which gmsh would run as a "
-                    "program; pass --trust-script to permit it"
-                )
-
-
-
 def _check_file(path: Path) -> None:
     """Refuse, before gmsh sees it, a file gmsh must not read: wrong suffix, not a regular
     readable non-empty file, or a ``.geo`` script with unsafe commands (unless trusted)."""
@@ -162,7 +83,7 @@ def load(
     path = Path(path)
     _check_file(path)
     if path.suffix.lower() == ".geo":
-        check_geo_script(path, trust_script)
+        geo_script.check(path, trust_script)
     return worker.call("load", {"path": str(path.resolve()), "trust_script": trust_script},
                        where=str(path), phase="reading of the file", timeout=timeout)
 

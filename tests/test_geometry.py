@@ -81,12 +81,12 @@ def test_shell_commands_are_refused(tmp_path):
     inc.write_text('Point(1) = {0,0,0};\n  SystemCall "touch pwned";\n')
     main = tmp_path / "main.geo"
     main.write_text('// System "commented out is fine"\nInclude "evil.geo";\n')
-    with pytest.raises(UnsafeGeometryError, match=r"evil\.geo:2: refusing to run 'SystemCall'"):
+    with pytest.raises(UnsafeGeometryError, match=r"evil\.geo:2: refusing 'SystemCall': runs another program"):
         load_geometry(main)
     assert not (tmp_path / "pwned").exists()
     other = tmp_path / "exit.geo"
     other.write_text("Point(1) = {0,0,0};\nExit;\n")
-    with pytest.raises(UnsafeGeometryError, match=r"exit\.geo:2: 'Exit'"):
+    with pytest.raises(UnsafeGeometryError, match=r"exit\.geo:2: refusing 'Exit'"):
         load_geometry(other)
 
 
