@@ -13,8 +13,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import gmsh_adapter
+from . import surface as surface_mod
 from .errors import InputError
-from .geometry import Container, orient_outward
+from .geometry import Container
 
 # Median nearest-neighbour distance over mesh size for gmsh's Frontal-Delaunay triangles: the
 # first guess; the loop below measures and corrects it.
@@ -124,7 +125,11 @@ def make_boundary(
             if abs(median / d - 1.0) < _SPACING_TOLERANCE:
                 break
             size *= d / median
-    tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, container.contains, 0.3)
+    # oriented by propagation and nesting like the container's wall, and checked the same way
+    clean = surface_mod.validate(mesh.nodes, mesh.triangles, mesh.triangle_surface,
+                                 f"{container.source} (boundary mesh)", check_intersections=False)
+    mesh = gmsh_adapter.SurfaceMesh(clean.vertices, clean.triangles, clean.surface)
+    tris = mesh.triangles
     surface = _node_surfaces(len(mesh.nodes), tris, mesh.triangle_surface)
     physical = np.array([container.surface_physical.get(int(s), -1) for s in surface], dtype=np.int32)
     return BoundarySpheres(

@@ -1,10 +1,10 @@
 """The container: a closed, outward-oriented triangulated wall, its volume, and an inside test.
 
 The wall comes from gmsh (a fine reference mesh of a CAD model, or the triangles of an STL /
-``.msh`` file). The inside test casts a ray along +z from every query point and sums the signed
-crossings (the winding number), with a tie rule that makes shared edges count exactly once, so
-it is exact for points off the wall, needs no orientation tricks, and handles non-convex
-shapes, cavities and several volumes.
+``.msh`` file) and is checked, healed and oriented by :mod:`packmesh.surface`. The inside test
+casts a ray along +z from every query point and sums the signed crossings (the winding
+number), with a tie rule that makes shared edges count exactly once, so it is exact for
+points off the wall and handles non-convex shapes, cavities and several volumes.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import gmsh_adapter
+from . import gmsh_adapter, surface
 from .errors import GeometryError, InputError
 
 # Reference-mesh resolution: elements per 2*pi of curvature, and the coarsest size as a
@@ -47,8 +47,9 @@ class Wall:
         return float(0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1).sum())
 
     def enclosed_volume(self) -> float:
-        """Volume enclosed by the oriented wall (divergence theorem)."""
-        c = self.corners
+        """Volume enclosed by the oriented wall (divergence theorem about the centroid of the
+        vertices, so that a wall far from the origin loses no precision)."""
+        c = self.corners - self.vertices.mean(0)
         return float(np.einsum("ij,ij->i", c[:, 0], np.cross(c[:, 1], c[:, 2])).sum() / 6.0)
 
 
@@ -72,6 +73,7 @@ class Container:
     physical_groups: list[tuple[int, int, str, tuple[int, ...]]]
     discrete: bool
     allow_shell: bool = False
+    repairs: tuple[str, ...] = ()
 
     @property
     def bbox(self) -> np.ndarray:
@@ -266,49 +268,6 @@ class _RayLocator:
         pts = np.column_stack([xy[pcol[keep]], pz[keep]])
         return pts @ _ROTATION
 
-def check_closed(triangles: np.ndarray, where: str) -> None:
-    """Raise GeometryError unless every edge is shared by an even, non-zero number of triangles."""
-    if len(triangles) == 0:
-        raise GeometryError(f"{where}: no closed volume (no surface triangles)")
-    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    open_edges = int(np.count_nonzero(counts % 2))
-    if open_edges:
-        raise GeometryError(f"{where}: the surface is not closed ({open_edges} open edges), so it bounds no volume")
-
-
-def orient_outward(
-    vertices: np.ndarray,
-    triangles: np.ndarray,
-    groups: np.ndarray,
-    is_inside,
-    offset_factor: float,
-) -> np.ndarray:
-    """Flip each group of triangles so that its normals point out of the container.
-
-    For each triangle, points a small step either side of its centroid are tested with
-    ``is_inside``; each group is flipped by majority vote of its unambiguous triangles.
-    Returns the (T, 3) oriented triangles.
-    """
-    c = vertices[triangles]
-    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
-    norm = np.linalg.norm(n, axis=1)
-    ok = norm > 0
-    unit = np.zeros_like(n)
-    unit[ok] = n[ok] / norm[ok, None]
-    step = offset_factor * np.sqrt(0.5 * norm)[:, None]
-    centre = c.mean(1)
-    plus = is_inside(centre + step * unit)
-    minus = is_inside(centre - step * unit)
-    vote = np.where(plus & ~minus, -1, np.where(minus & ~plus, 1, 0))
-    group_ids, inverse = np.unique(groups, return_inverse=True)
-    score = np.bincount(inverse, weights=vote, minlength=len(group_ids))
-    flip = (score < 0)[inverse]
-    out = triangles.copy()
-    out[flip] = out[flip][:, [0, 2, 1]]
-    return out
-
-
 def _select_volumes(info: gmsh_adapter.ModelInfo, volumes, physical, where: str) -> tuple[int, ...]:
     if not info.volumes:
         raise GeometryError(f"{where}: no closed volume in the model (is it 2D only?)")
@@ -373,11 +332,12 @@ def load(
                 diag * _MAX_SIZE_FRACTION, walls, curvature=_CURVATURE_ELEMENTS, size_min=diag * 1e-4
             )
             groups = info.physical_groups
-    check_closed(mesh.triangles, str(path))
-    wall = _oriented_wall(mesh)
+    clean = surface.validate(mesh.nodes, mesh.triangles, mesh.triangle_surface, str(path))
+    wall = Wall(clean.vertices, clean.triangles, clean.surface)
     occ = [info.occ_volume.get(v) for v in selected]
     if selected and all(x is not None for x in occ):
         volume, method = float(sum(occ)), "opencascade"
+        surface.check_volume_agrees(volume, wall.enclosed_volume(), str(path))
     else:
         volume, method = wall.enclosed_volume(), "surface mesh"
     if not volume > 0:
@@ -393,6 +353,7 @@ def load(
         physical_groups=groups,
         discrete=info.discrete,
         allow_shell=allow_shell,
+        repairs=clean.repairs,
     )
 
 
@@ -420,14 +381,3 @@ def from_arrays(source: str | Path, arrays: dict[str, np.ndarray]) -> Container:
         physical_groups=[(int(d), int(t), str(nm), ()) for (d, t), nm in zip(groups, names)],
         discrete=True,
     )
-
-
-def _oriented_wall(mesh: gmsh_adapter.SurfaceMesh) -> Wall:
-    # crossing parity needs no orientation, only a closed surface
-    unsigned = _RayLocator(mesh.nodes, mesh.triangles, signed=False)
-
-    def inside(p: np.ndarray) -> np.ndarray:
-        return unsigned.winding(p) % 2 == 1
-
-    tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, inside, 0.05)
-    return Wall(mesh.nodes, tris, mesh.triangle_surface)
