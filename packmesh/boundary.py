@@ -173,21 +173,26 @@ def _priority_independent_set(points: np.ndarray, priority: np.ndarray, delta: f
     """Indices of a maximal set of points at least ``delta`` apart, preferring low priority.
 
     Luby-style rounds: a live candidate is taken when it beats every live neighbour within
-    ``delta``; taken points and their neighbours leave the pool.
+    ``delta``; taken points and their neighbours leave the pool. Ties of priority go to the
+    lower index, so the best live point always wins and every round removes at least one.
     """
+    n = len(points)
+    rank = np.empty(n, dtype=np.int64)
+    rank[np.lexsort((np.arange(n), priority))] = np.arange(n)
     pairs = cKDTree(points).query_pairs(delta, output_type="ndarray")
     i, j = pairs[:, 0], pairs[:, 1]
-    alive = np.ones(len(points), dtype=bool)
-    taken = np.zeros(len(points), dtype=bool)
+    alive = np.ones(n, dtype=bool)
+    taken = np.zeros(n, dtype=bool)
     while alive.any():
         live = alive[i] & alive[j]
-        best = np.full(len(points), np.inf)
-        np.minimum.at(best, i[live], priority[j[live]])
-        np.minimum.at(best, j[live], priority[i[live]])
-        win = alive & (priority < best)
+        i, j = i[live], j[live]  # pairs with a dead end never matter again
+        best = np.full(n, n, dtype=np.int64)
+        np.minimum.at(best, i, rank[j])
+        np.minimum.at(best, j, rank[i])
+        win = alive & (rank < best)
         taken |= win
         alive &= ~win
-        gone = np.zeros(len(points), dtype=bool)
+        gone = np.zeros(n, dtype=bool)
         gone[i[win[j]]] = True
         gone[j[win[i]]] = True
         alive &= ~gone

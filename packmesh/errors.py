@@ -25,3 +25,8 @@ class ResourceError(PackmeshError):
 
 class OutputError(PackmeshError):
     """An output file cannot be written."""
+
+
+class PackingError(PackmeshError):
+    """A run ended in a state that would be a wrong answer (a centre outside the container, an
+    impossible density); nothing is written."""

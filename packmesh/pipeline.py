@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import boundary as boundary_mod
-from . import export, geometry, kernels, metrics
+from . import checks, export, geometry, kernels, metrics
 from .boundary import BoundarySpheres
 from .errors import GeometryError, InputError, ResourceError
 from .geometry import Container
@@ -208,6 +208,7 @@ def pack(
     if progress:
         progress("surface mesh", 0, math.nan, math.nan)
     rng = np.random.default_rng(seed)
+    checks.check_thickness(container, n, r_est, rng.spawn(1)[0])  # leaves rng's own stream as it was
     walls = boundary_mod.make_boundary(container, r_est, overlap, rng)
     t = lap("surface_mesh", t)
     lattice = metrics.Lattice.inside(container, sample_count(n, len(walls)))
@@ -234,6 +235,7 @@ def pack(
     solid = metrics.sphere_volume(r)
     bulk, bulk_volume = metrics.bulk_density(lattice, x, r, walls.points)
     n_outside = int(np.count_nonzero(~container.contains(x)))
+    checks.check_result(container, x, solid / v_env)
     lap("metrics", t)
     report = {
         "geometry": where,
@@ -245,6 +247,7 @@ def pack(
         "boundary_radius": r_est,
         "container_volume": container.volume,
         "volume_method": container.volume_method,
+        "repairs": list(container.repairs),
         "envelope_volume": v_env,
         "packing_density": solid / v_env,
         "packing_density_container": solid / container.volume,

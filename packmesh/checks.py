@@ -1,0 +1,117 @@
+"""Checks that keep a wrong answer from being written: a part too thin for the spheres is
+refused before packing, and a finished packing must have every centre inside the container
+(by a second, independent inside test) and a physically possible density."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import GeometryError, PackingError
+
+# An internal sphere of radius r sits about 1.9 r from a wall lined with boundary spheres of
+# radius r at overlap 0.5, so a region thinner than about four radii holds none.
+_RADII_ACROSS = 4.0
+# Refuse when the regions thinner than that hold more than this share of the volume.
+_THIN_VOLUME_SHARE = 0.25
+# Wall samples for the thickness estimate, and the densest random packing of equal spheres
+# (with a margin for the boundary layer's overlaps).
+_THICKNESS_SAMPLES = 5_000
+_MAX_DENSITY = 0.75
+
+
+def local_thickness(container, reach: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Thickness of the container along the inward normal at area-weighted wall samples.
+
+    Returns (thickness (S,), area (S,) each sample stands for). A sample's thickness is the
+    distance along the inward normal to the first point outside (by the container's inside
+    test), found on a geometric ladder of steps up to ``reach`` and refined by bisection;
+    samples thicker than ``reach`` get ``inf``.
+    """
+    wall = container.wall
+    c = wall.corners
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    ok = area > 0
+    c, n, area = c[ok], n[ok] / (2.0 * area[ok, None]), area[ok]
+    k = min(_THICKNESS_SAMPLES, 2 * len(area))
+    tri = rng.choice(len(area), size=k, p=area / area.sum())
+    a, b = rng.random((2, k))
+    flip = a + b > 1.0
+    a, b = np.where(flip, 1.0 - a, a), np.where(flip, 1.0 - b, b)
+    p = c[tri, 0] + a[:, None] * (c[tri, 1] - c[tri, 0]) + b[:, None] * (c[tri, 2] - c[tri, 0])
+    inward = -n[tri]
+    steps = reach * 2.0 ** -np.arange(10.0, -1.0, -1.0)  # reach / 1024 ... reach
+    ladder = p[:, None, :] + steps[None, :, None] * inward[:, None, :]
+    outside = ~container.contains(ladder.reshape(-1, 3)).reshape(k, len(steps))
+    first = np.where(outside.any(1), np.argmax(outside, axis=1), len(steps))
+    thin = first < len(steps)
+    hi = np.where(thin, steps[np.minimum(first, len(steps) - 1)], np.inf)
+    lo = np.where(first > 0, steps[np.maximum(first - 1, 0)], 0.0)
+    idx = np.flatnonzero(thin)
+    for _ in range(5):
+        mid = 0.5 * (lo[idx] + hi[idx])
+        out = ~container.contains(p[idx] + mid[:, None] * inward[idx])
+        hi[idx] = np.where(out, mid, hi[idx])
+        lo[idx] = np.where(out, lo[idx], mid)
+    return hi, np.full(k, area.sum() / k)
+
+
+def check_thickness(container, n: int, radius: float, rng: np.random.Generator) -> None:
+    """Refuse, before packing, a container whose thin regions (thinner than four sphere radii)
+    hold more than a quarter of its volume: there the spheres cannot fit between the boundary
+    layers. The message gives the thin regions' thickness, the largest radius and the smallest
+    n that fit."""
+    reach = _RADII_ACROSS * radius
+    t, a = local_thickness(container, reach, rng)
+    thin = np.isfinite(t)
+    # a slab of thickness t is seen from both sides: each sample holds a * t / 2 of volume
+    share = float(np.sum(a[thin] * t[thin]) / 2.0 / container.volume)
+    if share <= _THIN_VOLUME_SHARE:
+        return
+    order = np.argsort(t[thin])
+    weight = np.cumsum((a[thin] * t[thin])[order])
+    typical = float(t[thin][order][np.searchsorted(weight, 0.5 * weight[-1])])
+    r_fit = typical / _RADII_ACROSS
+    n_fit = math.ceil(n * (radius / r_fit) ** 3) if r_fit > 0 else None
+    fit = f"spheres of radius {r_fit:.3g} or less (-n {n_fit} or more)" if n_fit else "no sphere size"
+    raise GeometryError(
+        f"{container.source}: too thin for spheres of radius {radius:.3g}: {100 * min(share, 1.0):.0f} % of the "
+        f"volume is about {typical:.3g} thick, less than the {reach:.3g} (four radii) a sphere needs between "
+        f"the wall layers; {fit} would fit"
+    )
+
+
+def _rotation_x(angle: float) -> np.ndarray:
+    ca, sa = math.cos(angle), math.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+
+
+# Rays of the independent test run about 80 degrees away from those of the container's own.
+_SECOND_VIEW = _rotation_x(1.4) @ np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def independent_inside(container, points: np.ndarray) -> np.ndarray:
+    """(M,) bool: crossing parity of rays in a second direction, independent of the winding
+    number the container's own test counts (they agree for a validated wall off the wall)."""
+    from .geometry import _RayLocator
+
+    locator = _RayLocator(container.wall.vertices @ _SECOND_VIEW.T, container.wall.triangles, signed=False)
+    return locator.winding(np.asarray(points, float).reshape(-1, 3) @ _SECOND_VIEW.T) % 2 == 1
+
+
+def check_result(container, centres: np.ndarray, density: float) -> None:
+    """Raise PackingError if a centre is outside the container by either inside test, or the
+    packing density is above what equal spheres can reach."""
+    outside = ~container.contains(centres) | ~independent_inside(container, centres)
+    if outside.any():
+        raise PackingError(
+            f"{container.source}: {int(outside.sum())} of {len(centres)} sphere centres ended outside the container; "
+            "no output written (the part is probably too thin for this -n: use a larger -n)"
+        )
+    if not density <= _MAX_DENSITY:
+        raise PackingError(
+            f"{container.source}: the packing density came out as {density:.3g}, above the {_MAX_DENSITY} equal "
+            "spheres can reach (the spheres overlap or escaped the space left by the wall layers); no output written"
+        )
