@@ -170,10 +170,11 @@ def test_too_thin_container_is_reported(tmp_path, capsys):
     geo = tmp_path / "sheet.geo"
     geo.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.15};\n')
     out = tmp_path / "sheet.npz"
-    assert main(["pack", str(geo), "-n", "100", "-o", str(out), "--quiet"]) == 3
+    # refused before packing: 0.15 is less than four radii (0.245) of spheres at n = 100
+    assert main(["pack", str(geo), "-n", "100", "-o", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "not converged" in err and "use a larger -n" in err
-    assert out.exists()
+    assert len(err.splitlines()) == 1 and "too thin" in err and "-n " in err
+    assert not out.exists()
 
 
 def test_example_reproduce_table1_small(tmp_path):

@@ -1,0 +1,81 @@
+"""Pack every file of the CAD corpus (../shared/cad-corpus) and print one row per file: outcome,
+n, density, mean coordination Z, seconds, and the reason of a refusal; writes a JSON report.
+
+    python examples/cad_corpus.py [-n 1000] [--corpus DIR] [--json cad_corpus.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import packmesh
+from packmesh.errors import PackmeshError
+
+SUFFIXES = {".stl", ".step", ".stp", ".iges", ".igs", ".brep"}
+
+
+def find_corpus(start: Path | None = None) -> Path | None:
+    """``shared/cad-corpus`` next to the repository root or next to one of its ancestors."""
+    root = (start or Path(__file__)).resolve().parent
+    for folder in [root, *root.parents]:
+        candidate = folder / "shared" / "cad-corpus"
+        if candidate.is_dir():
+            return candidate
+    return None
+
+
+def corpus_files(corpus: Path) -> list[Path]:
+    return sorted(p for p in corpus.iterdir() if p.suffix.lower() in SUFFIXES)
+
+
+def run_one(path: Path, n: int, seed: int = 0) -> dict:
+    """Pack one file; a packmesh refusal becomes a row with its one-line reason."""
+    t0 = time.perf_counter()
+    row = {"file": path.name, "n": n}
+    try:
+        rep = packmesh.pack(path, n, seed=seed).report
+        row.update(outcome="packed" if rep["converged"] else "not converged", density=rep["packing_density"],
+                   z=rep["mean_coordination"], n_outside=rep["n_outside"], repairs=rep["repairs"], reason="")
+    except PackmeshError as exc:
+        row.update(outcome="refused", density=None, z=None, n_outside=None, repairs=[], reason=str(exc).splitlines()[0])
+    row["seconds"] = round(time.perf_counter() - t0, 2)
+    return row
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| file | outcome | n | density | Z | seconds | reason / repairs |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        dens = "-" if r["density"] is None else f"{r['density']:.3f}"
+        z = "-" if r["z"] is None else f"{r['z']:.2f}"
+        note = r["reason"].replace(str(r.get("path", "")), "") or "; ".join(r["repairs"])
+        lines.append(f"| {r['file']} | {r['outcome']} | {r['n']} | {dens} | {z} | {r['seconds']:.1f} | {note} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-n", type=int, default=1000)
+    ap.add_argument("--corpus", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=Path("cad_corpus.json"))
+    ap.add_argument("--files", nargs="*", help="only these file names")
+    args = ap.parse_args(argv)
+    corpus = args.corpus or find_corpus()
+    if corpus is None:
+        raise SystemExit("cad_corpus.py: no shared/cad-corpus folder found; give --corpus DIR")
+    rows = []
+    for path in corpus_files(corpus):
+        if args.files and path.name not in args.files:
+            continue
+        rows.append(run_one(path, args.n))
+        print(table(rows[-1:]).splitlines()[-1], flush=True)
+    print()
+    print(table(rows))
+    args.json.write_text(json.dumps({"n": args.n, "corpus": str(corpus), "rows": rows}, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main()

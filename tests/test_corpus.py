@@ -1,0 +1,57 @@
+"""Every file of the CAD corpus (``../shared/cad-corpus``, or ``shared/cad-corpus`` beside an
+ancestor of the repository) either packs, with every centre inside by a generalised winding
+number computed here independently of packmesh's ray locator and a plausible density, or is
+refused with a one-line reason of a known kind."""
+
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import packmesh
+from packmesh.errors import PackmeshError
+
+EXAMPLE = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "cad_corpus.py"))
+CORPUS = EXAMPLE["find_corpus"](Path(__file__).resolve().parent.parent / "examples" / "x")
+FILES = EXAMPLE["corpus_files"](CORPUS) if CORPUS else []
+REASONS = ("not closed", "not manifold", "overlap", "intersects itself", "too thin", "do not bound the solid",
+           "no closed volume", "fill the whole container")
+N = 300
+
+
+def winding_numbers(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(P,) generalised winding number (solid angle / 4 pi) of an oriented triangulation."""
+    out = np.zeros(len(points))
+    for lo in range(0, len(triangles), 20_000):
+        c = vertices[triangles[lo: lo + 20_000]]
+        a, b, d = (c[None, :, k, :] - points[:, None, :] for k in range(3))
+        la, lb, ld = (np.linalg.norm(x, axis=2) for x in (a, b, d))
+        det = np.einsum("ptk,ptk->pt", a, np.cross(b, d))
+        den = (la * lb * ld + np.einsum("ptk,ptk->pt", a, b) * ld + np.einsum("ptk,ptk->pt", b, d) * la
+               + np.einsum("ptk,ptk->pt", d, a) * lb)
+        out += 2.0 * np.arctan2(det, den).sum(1)
+    return out / (4.0 * np.pi)
+
+
+def test_the_corpus_is_there():
+    assert CORPUS is not None and len(FILES) >= 20
+
+
+@pytest.mark.parametrize("path", FILES, ids=[p.name for p in FILES])
+def test_corpus_file_packs_or_is_refused(path):
+    try:
+        result = packmesh.pack(path, N, seed=0)
+    except PackmeshError as exc:
+        msg = str(exc)
+        assert "\n" not in msg and path.name in msg and any(r in msg for r in REASONS), msg
+        return
+    rep = result.report
+    wall = result.container.wall
+    w = winding_numbers(wall.vertices, wall.triangles, result.centres)
+    assert np.all(w > 0.5), f"{int(np.sum(w <= 0.5))} centres outside"
+    assert rep["n_outside"] == 0 and rep["packing_density"] <= 0.75
+    if rep["converged"]:
+        assert 0.40 < rep["packing_density"] < 0.66
