@@ -166,7 +166,7 @@ def test_too_thin_container_is_reported(tmp_path, capsys):
     foil = tmp_path / "foil.geo"
     foil.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.05};\n')
     _fails(["pack", str(foil), "-n", "100", "-o", str(tmp_path / "foil.npz"), "--quiet"], capsys, 1,
-           "fill the whole container")
+           "too thin")
     geo = tmp_path / "sheet.geo"
     geo.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.15};\n')
     out = tmp_path / "sheet.npz"
