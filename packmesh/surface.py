@@ -422,6 +422,10 @@ def validate(vertices: np.ndarray, triangles: np.ndarray, surface: np.ndarray | 
         raise GeometryError(f"{where}: the surface is not manifold ({_plural(int(np.sum(fans > 1)), 'vertex')} "
                             "where separate parts of the surface touch)".replace("vertexs", "vertices"))
     triangles, shell, flipped = _orient_shells(triangles, half, owner, edge_id, where)
+    vol = shell_volumes(vertices, triangles, shell)
+    if np.any(np.abs(vol) <= 1e-12 * diag**3):
+        raise GeometryError(f"{where}: a closed shell encloses no volume (it is flat)")
+    depth = _nesting_depth(vertices, triangles, shell, where)
     if check_intersections:
         hits = intersecting_pairs(vertices, triangles)
         if len(hits):
@@ -430,10 +434,6 @@ def validate(vertices: np.ndarray, triangles: np.ndarray, surface: np.ndarray | 
             x = vertices[triangles[hits[0, 0]]].mean(0)
             raise GeometryError(f"{where}: {what} ({_plural(len(hits), 'intersecting triangle pair')}, "
                                 f"e.g. near ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}))")
-    vol = shell_volumes(vertices, triangles, shell)
-    if np.any(np.abs(vol) <= 1e-12 * diag**3):
-        raise GeometryError(f"{where}: a closed shell encloses no volume (it is flat)")
-    depth = _nesting_depth(vertices, triangles, shell, where)
     # outer shells outward (positive volume), cavities inward, islands in cavities outward
     flip_shell = np.sign(vol) != np.where(depth % 2 == 0, 1.0, -1.0)
     flip = flip_shell[shell]

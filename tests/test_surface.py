@@ -80,7 +80,8 @@ def write_ascii_stl(path: Path, v, t) -> Path:
 
 def binary_stl(v, t, count=None) -> bytes:
     body = b"".join(struct.pack("<12fH", 0, 0, 0, *v[tri].ravel(), 0) for tri in t)
-    return b"\0" * 80 + struct.pack("<I", len(t) if count is None else count) + body
+    header = b"binary STL of packmesh's tests".ljust(80, b" ")  # gmsh cannot read an all-zero header
+    return header + struct.pack("<I", len(t) if count is None else count) + body
 
 
 def volume(clean: surface.CleanSurface) -> float:
@@ -263,7 +264,9 @@ def _stl_files(tmp: Path) -> list[tuple[str, Path, str]]:
     (tmp / "truncated.stl").write_bytes(binary_stl(v, t)[:-100])
     cases.append(("binary truncated", tmp / "truncated.stl", "error"))
     (tmp / "binopen.stl").write_bytes(binary_stl(v, t[:-1]))
-    cases.append(("binary open", tmp / "binopen.stl", "error"))
+    cases.append(("binary open", tmp / "binopen.stl", "not closed"))
+    (tmp / "binoverlap.stl").write_bytes(binary_stl(*join(cube(), cube(offset=0.5))))
+    cases.append(("binary overlapping shells", tmp / "binoverlap.stl", "overlap"))
     ascii_text = write_ascii_stl(tmp / "cut.stl", v, t).read_text()
     (tmp / "cut.stl").write_text(ascii_text[: len(ascii_text) // 2])
     cases.append(("ASCII truncated", tmp / "cut.stl", "error"))
@@ -361,6 +364,16 @@ def test_cube_with_cavity_stl_keeps_the_cavity(tmp_path):
     c = geometry.load(path)
     assert c.volume == pytest.approx(1.0 - 0.064, rel=1e-9)
     assert not c.contains(np.array([[0.5, 0.5, 0.5]]))[0] and c.contains(np.array([[0.1, 0.5, 0.5]]))[0]
+
+
+def test_binary_stl_with_flipped_faces_and_a_second_body(tmp_path):
+    a = cube()
+    bv, bt = box([2, 0, 0], [3, 1, 1])
+    path = tmp_path / "two.stl"
+    path.write_bytes(binary_stl(*join((a[0], flip(a[1], [0, 1])), (bv, bt[:, [0, 2, 1]]))))
+    c = geometry.load(path)
+    assert c.volume == pytest.approx(2.0, rel=1e-9) and any("re-oriented" in r for r in c.repairs)
+    assert c.contains(np.array([[0.5, 0.5, 0.5], [2.5, 0.5, 0.5]])).all()
 
 
 def test_far_cube_stl_has_volume_one(tmp_path):
