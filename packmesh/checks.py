@@ -10,9 +10,10 @@ import numpy as np
 
 from .errors import GeometryError, PackingError
 
-# An internal sphere of radius r sits about 1.9 r from a wall lined with boundary spheres of
-# radius r at overlap 0.5, so a region thinner than about four radii holds none.
-_RADII_ACROSS = 4.0
+# An internal sphere of radius r sits about 1.9 r from a flat wall lined with boundary spheres
+# of radius r at overlap 0.5, less where it nests between them: the bracket's 3.6 r plate packs,
+# a 2.45 r sheet does not converge. A region thinner than three radii holds none.
+_RADII_ACROSS = 3.0
 # Refuse when the regions thinner than that hold more than this share of the volume.
 _THIN_VOLUME_SHARE = 0.25
 # Wall samples for the thickness estimate, and the densest random packing of equal spheres
@@ -59,7 +60,7 @@ def local_thickness(container, reach: float, rng: np.random.Generator) -> tuple[
 
 
 def check_thickness(container, n: int, radius: float, rng: np.random.Generator) -> None:
-    """Refuse, before packing, a container whose thin regions (thinner than four sphere radii)
+    """Refuse, before packing, a container whose thin regions (thinner than three sphere radii)
     hold more than a quarter of its volume: there the spheres cannot fit between the boundary
     layers. The message gives the thin regions' thickness, the largest radius and the smallest
     n that fit."""
@@ -78,7 +79,7 @@ def check_thickness(container, n: int, radius: float, rng: np.random.Generator) 
     fit = f"spheres of radius {r_fit:.3g} or less (-n {n_fit} or more)" if n_fit else "no sphere size"
     raise GeometryError(
         f"{container.source}: too thin for spheres of radius {radius:.3g}: {100 * min(share, 1.0):.0f} % of the "
-        f"volume is about {typical:.3g} thick, less than the {reach:.3g} (four radii) a sphere needs between "
+        f"volume is about {typical:.3g} thick, less than the {reach:.3g} (three radii) a sphere needs between "
         f"the wall layers; {fit} would fit"
     )
 

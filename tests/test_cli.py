@@ -170,7 +170,7 @@ def test_too_thin_container_is_reported(tmp_path, capsys):
     geo = tmp_path / "sheet.geo"
     geo.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.15};\n')
     out = tmp_path / "sheet.npz"
-    # refused before packing: 0.15 is less than four radii (0.245) of spheres at n = 100
+    # refused before packing: 0.15 is less than three radii (0.18) of spheres at n = 100
     assert main(["pack", str(geo), "-n", "100", "-o", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "too thin" in err and "-n " in err
