@@ -13,8 +13,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import gmsh_adapter
+from . import surface as surface_mod
 from .errors import GeometryError, InputError
-from .geometry import Container, orient_outward
+from .geometry import Container
 
 # Median nearest-neighbour distance over mesh size for gmsh's Frontal-Delaunay triangles: the
 # first guess; the loop below measures and corrects it.
@@ -139,7 +140,11 @@ def _meshed_boundary(container: Container, radius: float, d: float, reparametris
         if abs(median / d - 1.0) < _SPACING_TOLERANCE:
             break
         size *= d / median
-    tris = orient_outward(mesh.nodes, mesh.triangles, mesh.triangle_surface, container.contains, 0.3)
+    # oriented by propagation and nesting like the container's wall, and checked the same way
+    clean = surface_mod.validate(mesh.nodes, mesh.triangles, mesh.triangle_surface,
+                                 f"{container.source} (boundary mesh)", check_intersections=False)
+    mesh = gmsh_adapter.SurfaceMesh(clean.vertices, clean.triangles, clean.surface)
+    tris = mesh.triangles
     surface = _node_surfaces(len(mesh.nodes), tris, mesh.triangle_surface)
     physical = np.array([container.surface_physical.get(int(s), -1) for s in surface], dtype=np.int32)
     return BoundarySpheres(
@@ -184,21 +189,26 @@ def _priority_independent_set(points: np.ndarray, priority: np.ndarray, delta: f
     """Indices of a maximal set of points at least ``delta`` apart, preferring low priority.
 
     Luby-style rounds: a live candidate is taken when it beats every live neighbour within
-    ``delta``; taken points and their neighbours leave the pool.
+    ``delta``; taken points and their neighbours leave the pool. Ties of priority go to the
+    lower index, so the best live point always wins and every round removes at least one.
     """
+    n = len(points)
+    rank = np.empty(n, dtype=np.int64)
+    rank[np.lexsort((np.arange(n), priority))] = np.arange(n)
     pairs = cKDTree(points).query_pairs(delta, output_type="ndarray")
     i, j = pairs[:, 0], pairs[:, 1]
-    alive = np.ones(len(points), dtype=bool)
-    taken = np.zeros(len(points), dtype=bool)
+    alive = np.ones(n, dtype=bool)
+    taken = np.zeros(n, dtype=bool)
     while alive.any():
         live = alive[i] & alive[j]
-        best = np.full(len(points), np.inf)
-        np.minimum.at(best, i[live], priority[j[live]])
-        np.minimum.at(best, j[live], priority[i[live]])
-        win = alive & (priority < best)
+        i, j = i[live], j[live]  # pairs with a dead end never matter again
+        best = np.full(n, n, dtype=np.int64)
+        np.minimum.at(best, i, rank[j])
+        np.minimum.at(best, j, rank[i])
+        win = alive & (rank < best)
         taken |= win
         alive &= ~win
-        gone = np.zeros(len(points), dtype=bool)
+        gone = np.zeros(n, dtype=bool)
         gone[i[win[j]]] = True
         gone[j[win[i]]] = True
         alive &= ~gone

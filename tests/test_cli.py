@@ -166,14 +166,15 @@ def test_too_thin_container_is_reported(tmp_path, capsys):
     foil = tmp_path / "foil.geo"
     foil.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.05};\n')
     _fails(["pack", str(foil), "-n", "100", "-o", str(tmp_path / "foil.npz"), "--quiet"], capsys, 1,
-           "fill the whole container")
+           "too thin")
     geo = tmp_path / "sheet.geo"
     geo.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 0.15};\n')
     out = tmp_path / "sheet.npz"
-    assert main(["pack", str(geo), "-n", "100", "-o", str(out), "--quiet"]) == 3
+    # refused before packing: 0.15 is less than three radii (0.18) of spheres at n = 100
+    assert main(["pack", str(geo), "-n", "100", "-o", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "not converged" in err and "use a larger -n" in err
-    assert out.exists()
+    assert len(err.splitlines()) == 1 and "too thin" in err and "-n " in err
+    assert not out.exists()
 
 
 def test_example_reproduce_table1_small(tmp_path):
