@@ -118,12 +118,54 @@ def make_boundary(
     """
     d = target_spacing(radius, overlap)
     if not container.discrete:
-        return _meshed_boundary(container, radius, d, reparametrise=False)
+        return check_coverage(container, _meshed_boundary(container, radius, d, reparametrise=False), d)
     try:
-        return _meshed_boundary(container, radius, d, reparametrise=True)
+        return check_coverage(container, _meshed_boundary(container, radius, d, reparametrise=True), d)
     except GeometryError as exc:
         sampled = sample_surface(container, radius, d, rng if rng is not None else np.random.default_rng(0))
-        return replace(sampled, method=f"sampled ({exc})")
+        return check_coverage(container, replace(sampled, method=f"sampled ({exc})"), d)
+
+
+def wall_samples(wall, spacing: float) -> np.ndarray:
+    """(S, 3) points of a barycentric lattice on every triangle of ``wall``, with edges of at
+    most ``spacing`` / 2: a deterministic, even cover of the whole wall."""
+    c = wall.corners
+    longest = np.max(np.linalg.norm(c - np.roll(c, 1, axis=1), axis=2), axis=1)
+    divisions = np.maximum(np.ceil(2.0 * longest / spacing).astype(np.int64), 1)
+    out = []
+    for m in np.unique(divisions):
+        i, j = np.meshgrid(np.arange(m + 1), np.arange(m + 1), indexing="ij")
+        keep = i + j <= m
+        a, b = i[keep] / m, j[keep] / m
+        t = c[divisions == m]
+        out.append((t[:, None, 0] + a[None, :, None] * (t[:, None, 1] - t[:, None, 0])
+                    + b[None, :, None] * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+# A wall point this many boundary radii from every boundary centre lies in an opening of the
+# sphere layer about a radius wide (at 2 radii an internal sphere passes); a triangulation at the
+# target spacing leaves at most about 0.6 radii at overlap 0.5, a thinned sample about 1.2.
+_HOLE_RADII = 1.5
+
+
+def check_coverage(container: Container, spheres: BoundarySpheres, spacing: float) -> BoundarySpheres:
+    """``spheres`` if they line the whole wall, checked on wall samples ``spacing`` / 2 apart.
+
+    Raises GeometryError where a part of the wall is farther than ``_HOLE_RADII`` radii from
+    every boundary centre: a hole in the sphere wall (a surface patch gmsh's reparametrisation
+    lost, say) that internal spheres would fall into.
+    """
+    limit = _HOLE_RADII * float(np.max(spheres.radius))
+    gap, _ = cKDTree(spheres.points).query(wall_samples(container.wall, spacing), distance_upper_bound=2 * limit)
+    worst = float(np.max(gap))
+    if worst > limit:
+        shown = f"{worst:.3g}" if np.isfinite(worst) else f"over {2 * limit:.3g}"
+        raise GeometryError(
+            f"{container.source}: the {spheres.method} leaves a hole in the wall (a wall point {shown} from the "
+            f"nearest boundary node, more than {_HOLE_RADII} sphere radii, {limit:.3g})"
+        )
+    return spheres
 
 
 def _meshed_boundary(container: Container, radius: float, d: float, reparametrise: bool) -> BoundarySpheres:

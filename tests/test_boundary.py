@@ -59,3 +59,26 @@ def test_stl_boundary_sampling(bracket_stl):
     assert not c.contains(b.points + 0.2 * r * b.normal).any()
     assert c.contains(b.points - 0.2 * r * b.normal).mean() > 0.98  # thin features may fail
     assert np.all(b.physical_tag == -1)
+
+
+def test_a_hole_in_the_boundary_layer_is_refused(cube):
+    """A boundary whose nodes miss a patch of a face (as a lost reparametrised patch would) is
+    refused; the full layer passes, and the wall samples cover every face of the cube."""
+    from dataclasses import replace
+
+    from packmesh.boundary import check_coverage, target_spacing, wall_samples
+    from packmesh.errors import GeometryError
+
+    r = estimate_radius(cube.volume, 1000)
+    d = target_spacing(r, 0.5)
+    b = make_boundary(cube, r, 0.5)
+    assert check_coverage(cube, b, d) is b
+    samples = wall_samples(cube.wall, d)
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            on_face = np.abs(samples[:, axis] - side) < 1e-12
+            assert on_face.sum() > 4.0 / (d * d)  # at least 4 samples per spacing squared of each face
+    patch = (np.abs(b.points[:, 2] - 1.0) < 1e-9) & (np.linalg.norm(b.points[:, :2] - 0.5, axis=1) < 2.5 * r)
+    holed = replace(b, points=b.points[~patch], radius=b.radius[~patch])
+    with pytest.raises(GeometryError, match="leaves a hole in the wall"):
+        check_coverage(cube, holed, d)
