@@ -20,7 +20,7 @@ import numpy as np
 from scipy.stats import qmc
 
 import packmesh
-from packmesh import gmsh_adapter, quality
+from packmesh import boundary_nodes, gmsh_adapter, metrics
 
 CUBE = Path(__file__).resolve().parent.parent / "geometries" / "cube.geo"
 # Poisson disk count per unit volume times radius^3 (measured; a sample costs too much to correct).
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     dense = packmesh.pack(container, internal_count(container, args.n, 1.0), seed=args.seed)
     thinned = dense.cloud()
     thinned.update(dense.container_arrays())
-    thinned, _ = quality.thin_cloud(thinned, container, seed=args.seed)
+    thinned, _ = boundary_nodes.thin_cloud(thinned, container, seed=args.seed)
     sets = [
         ("packmesh, full boundary", cloud["points"], cloud["kind"]),
         ("packmesh, thinned boundary", thinned["points"], thinned["kind"]),
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ]
     # one wall sample spacing for every set, so their fill distances are equally exact
     resolution = 0.25 * (1.0 / args.n) ** (1.0 / 3.0)
-    rows = [row(name, quality.node_quality(p, container, kind, coverage_samples=args.samples, resolution=resolution))
+    rows = [row(name, metrics.node_quality(p, container, kind, coverage_samples=args.samples, resolution=resolution))
             for name, p, kind in sets]
     print(table(rows))
     print(f"h is a lower bound within {resolution / math.sqrt(3.0):.2g}; FCC: h/(2q) = 1/sqrt(2) = 0.707")

@@ -25,7 +25,7 @@ from skfem import Basis, BilinearForm, ElementTetP1, LinearForm, MeshTet, conden
 from skfem.helpers import dot, grad
 
 import packmesh
-from packmesh import gmsh_adapter, quality
+from packmesh import boundary_nodes, gmsh_adapter
 
 CUBE = Path(__file__).resolve().parent.parent / "geometries" / "cube.geo"
 STENCIL = 35
@@ -125,7 +125,7 @@ def run(n: int, seed: int, stencil: int = STENCIL, degree: int = 2) -> dict:
     result = packmesh.pack(CUBE, n, seed=seed)
     cloud = result.cloud()
     cloud.update(result.container_arrays())
-    thinned, _ = quality.thin_cloud(cloud, result.container, seed=seed)
+    thinned, _ = boundary_nodes.thin_cloud(cloud, result.container, seed=seed)
     row: dict = {"n_internal": n}
     for tag, c in (("full", cloud), ("thinned", thinned)):
         on_wall = c["kind"] == 1

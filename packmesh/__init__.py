@@ -12,13 +12,14 @@ Five lines from a geometry file to a node cloud::
 __version__ = "0.1.0"
 
 from .boundary import BoundarySpheres, make_boundary
+from .boundary_nodes import thin_cloud
 from .errors import GeometryError, InputError, OutputError, PackmeshError, ResourceError, UnsafeGeometryError
 from .export import read_npz
 from .geometry import Container
 from .geometry import load as load_geometry
+from .metrics import node_quality, quality_report
 from .packing import PackingParameters, estimate_radius
 from .pipeline import Packing, pack
-from .quality import node_quality, quality_report, thin_cloud
 from .tetra import TetMesh, mesh_packing, tetrahedralize, to_skfem
 
 __all__ = [

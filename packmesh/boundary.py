@@ -13,6 +13,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import gmsh_adapter
+from .boundary_nodes import feature_edges as _feature_edges
+from .boundary_nodes import independent_set as _priority_independent_set
+from .boundary_nodes import nearest_neighbour_distance
 from .errors import InputError
 from .geometry import Container, orient_outward
 
@@ -60,14 +63,6 @@ def estimate_count(container: Container, radius: float, overlap: float) -> int:
     """Boundary sphere count expected for a triangulation with the target spacing."""
     d = target_spacing(radius, overlap)
     return int(container.surface_area / (np.sqrt(3.0) / 2.0 * d * d)) + 1
-
-
-def nearest_neighbour_distance(points: np.ndarray) -> np.ndarray:
-    """(m,) distance from each of the (m, 3) points to its nearest other point."""
-    if len(points) < 2:
-        return np.full(len(points), np.inf)
-    d, _ = cKDTree(points).query(points, k=2)
-    return d[:, 1]
 
 
 def overlap_statistics(points: np.ndarray, radius: np.ndarray) -> dict[str, float]:
@@ -139,54 +134,10 @@ def make_boundary(
     )
 
 
-# Surface sampling: candidates per target-spacing squared of area, the dihedral angle that
-# makes an edge a feature, and the first guess of median spacing over exclusion distance.
+# Surface sampling: candidates per target-spacing squared of area, and the first guess of
+# median spacing over exclusion distance.
 _CANDIDATES_PER_AREA = 10.0
-_FEATURE_ANGLE_DEG = 30.0
 _NN_PER_EXCLUSION = 1.15
-
-
-def _feature_edges(wall) -> tuple[np.ndarray, np.ndarray]:
-    """Feature edges (E, 2) of a closed oriented triangulation and their two triangles (E, 2)."""
-    t = wall.triangles
-    edges = t[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    owner = np.repeat(np.arange(len(t)), 3)
-    key = np.sort(edges, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    key, owner = key[order], owner[order]
-    first = np.flatnonzero(np.r_[True, np.any(key[1:] != key[:-1], axis=1)])
-    pair = np.stack([owner[first], owner[np.minimum(first + 1, len(owner) - 1)]], axis=1)
-    c = wall.corners
-    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    cosang = np.einsum("ij,ij->i", n[pair[:, 0]], n[pair[:, 1]])
-    sharp = (cosang < np.cos(np.radians(_FEATURE_ANGLE_DEG))) | (wall.surface[pair[:, 0]] != wall.surface[pair[:, 1]])
-    return key[first][sharp], pair[sharp]
-
-
-def _priority_independent_set(points: np.ndarray, priority: np.ndarray, delta: float) -> np.ndarray:
-    """Indices of a maximal set of points at least ``delta`` apart, preferring low priority.
-
-    Luby-style rounds: a live candidate is taken when it beats every live neighbour within
-    ``delta``; taken points and their neighbours leave the pool.
-    """
-    pairs = cKDTree(points).query_pairs(delta, output_type="ndarray")
-    i, j = pairs[:, 0], pairs[:, 1]
-    alive = np.ones(len(points), dtype=bool)
-    taken = np.zeros(len(points), dtype=bool)
-    while alive.any():
-        live = alive[i] & alive[j]
-        best = np.full(len(points), np.inf)
-        np.minimum.at(best, i[live], priority[j[live]])
-        np.minimum.at(best, j[live], priority[i[live]])
-        win = alive & (priority < best)
-        taken |= win
-        alive &= ~win
-        gone = np.zeros(len(points), dtype=bool)
-        gone[i[win[j]]] = True
-        gone[j[win[i]]] = True
-        alive &= ~gone
-    return np.flatnonzero(taken)
 
 
 def sample_surface(container: Container, radius: float, spacing: float, rng: np.random.Generator) -> BoundarySpheres:

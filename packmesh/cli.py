@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, pipeline, quality, tetra
+from . import __version__, boundary_nodes, export, geometry, metrics, pipeline, tetra
 from .errors import OutputError, PackmeshError
 from .packing import METHODS, PackingParameters
 
@@ -219,7 +219,7 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     if args.output and args.boundary_spacing == "interior":
         cloud = result.cloud()
         cloud.update(result.container_arrays())
-        thinned, info = quality.thin_cloud(cloud, result.container, seed=args.seed)
+        thinned, info = boundary_nodes.thin_cloud(cloud, result.container, seed=args.seed)
         if not args.output.lower().endswith(".npz"):
             thinned = {k: thinned[k] for k in export.FIELDS}
         export.write(args.output, thinned)
@@ -315,8 +315,8 @@ def _quality_table(rep: dict) -> str:
 def _cmd_quality(args: argparse.Namespace) -> int:
     if args.report:
         _check_json(args.report)
-    cloud, container = quality.load_packing(args.packing)
-    rep = quality.quality_report(cloud, container, coverage_samples=args.samples, seed=args.seed)
+    cloud, container = metrics.load_packing(args.packing)
+    rep = metrics.quality_report(cloud, container, coverage_samples=args.samples, seed=args.seed)
     if args.report:
         export.write_json(args.report, rep)
     print(_quality_table(rep))

@@ -1,4 +1,4 @@
-"""Writers for node clouds, one per format behind a small registry keyed by file suffix.
+"""Writers for node clouds and meshes, one per format, behind one registry keyed by kind and suffix.
 
 Every writer goes to a temporary file beside the target that is renamed into place only once
 it is complete, so a failed run never leaves a partial output file.
@@ -14,6 +14,7 @@ import tempfile
 import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import meshio
 import numpy as np
@@ -31,33 +32,42 @@ CONTAINER_FIELDS = (
 # npz members get this fixed timestamp so that the same packing gives the same bytes.
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
-Writer = Callable[[Path, dict[str, np.ndarray]], None]
-_WRITERS: dict[str, Writer] = {}
+# What a format writes: node clouds (a dict of the ``FIELDS`` arrays) or meshes (meshio.Mesh).
+KINDS = {"cloud": "output format", "mesh": "mesh format"}
+Writer = Callable[[Path, Any], None]
+# One registry of every output format: (kind, suffix) -> writer, like meshio's writer map.
+_WRITERS: dict[tuple[str, str], Writer] = {}
 
 
-def register(*suffixes: str) -> Callable[[Writer], Writer]:
+def register(kind: str, *suffixes: str) -> Callable[[Writer], Writer]:
+    """Register the decorated ``writer(path, data)`` for ``kind`` ("cloud" or "mesh") and the
+    file suffixes (lower case, with the dot)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown kind of output {kind!r}")
+
     def deco(fn: Writer) -> Writer:
         for s in suffixes:
-            _WRITERS[s] = fn
+            _WRITERS[kind, s] = fn
         return fn
 
     return deco
 
 
-def suffixes() -> list[str]:
-    return sorted(_WRITERS)
+def suffixes(kind: str = "cloud") -> list[str]:
+    """The suffixes packmesh writes for ``kind``, sorted."""
+    return sorted(s for k, s in _WRITERS if k == kind)
 
 
-def writer_for(path: str | Path) -> Writer:
+def writer_for(path: str | Path, kind: str = "cloud") -> Writer:
     suffix = Path(path).suffix.lower()
-    if suffix not in _WRITERS:
-        raise OutputError(f"{path}: unknown output format '{suffix}' (use one of {', '.join(suffixes())})")
-    return _WRITERS[suffix]
+    if (kind, suffix) not in _WRITERS:
+        raise OutputError(f"{path}: unknown {KINDS[kind]} '{suffix}' (use one of {', '.join(suffixes(kind))})")
+    return _WRITERS[kind, suffix]
 
 
-def check_writable(path: str | Path) -> None:
-    """Fail early, before any packing, if ``path`` has no writer or its folder cannot be written."""
-    writer_for(path)
+def check_writable(path: str | Path, kind: str = "cloud") -> None:
+    """Fail early, before any work, if ``path`` has no writer or its folder cannot be written."""
+    writer_for(path, kind)
     check_folder(path)
 
 
@@ -98,11 +108,12 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             tmp_path.unlink()
 
 
-def write(path: str | Path, cloud: dict[str, np.ndarray]) -> None:
-    """Write a node cloud (arrays named as in ``FIELDS``) to ``path``, format by suffix."""
-    writer = writer_for(path)
+def write(path: str | Path, data: Any, kind: str = "cloud") -> None:
+    """Write a node cloud (a dict of arrays named as in ``FIELDS``) or, with ``kind="mesh"``, a
+    ``meshio.Mesh`` to ``path``, the format by suffix, atomically."""
+    writer = writer_for(path, kind)
     with atomic_path(path) as tmp:
-        writer(tmp, cloud)
+        writer(tmp, data)
 
 
 def write_json(path: str | Path, data: dict) -> None:
@@ -110,7 +121,7 @@ def write_json(path: str | Path, data: dict) -> None:
         tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
-@register(".npz")
+@register("cloud", ".npz")
 def _write_npz(path: Path, cloud: dict[str, np.ndarray]) -> None:
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
         for name in FIELDS + tuple(k for k in CONTAINER_FIELDS if k in cloud):
@@ -119,7 +130,7 @@ def _write_npz(path: Path, cloud: dict[str, np.ndarray]) -> None:
             zf.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH), buf.getvalue())
 
 
-@register(".csv")
+@register("cloud", ".csv")
 def _write_csv(path: Path, cloud: dict[str, np.ndarray]) -> None:
     p, nrm = cloud["points"], cloud["normal"]
     cols = [p[:, 0], p[:, 1], p[:, 2], cloud["radius"], cloud["kind"], nrm[:, 0], nrm[:, 1], nrm[:, 2],
@@ -145,20 +156,30 @@ def to_meshio(cloud: dict[str, np.ndarray]) -> meshio.Mesh:
     )
 
 
-@register(".vtu")
-def _write_vtu(path: Path, cloud: dict[str, np.ndarray]) -> None:
-    meshio.write(path, to_meshio(cloud), file_format="vtu")
+@register("mesh", ".vtu")
+def _write_vtu(path: Path, mesh: meshio.Mesh) -> None:
+    meshio.write(path, mesh, file_format="vtu")
 
 
-@register(".vtk")
-def _write_vtk(path: Path, cloud: dict[str, np.ndarray]) -> None:
+@register("mesh", ".xdmf")
+def _write_xdmf(path: Path, mesh: meshio.Mesh) -> None:
+    # XML data keeps everything in the one file (no .h5 beside it that the rename would orphan).
+    meshio.xdmf.write(path, mesh, data_format="XML")
+
+
+@register("cloud", ".vtk")
+def _write_cloud_vtk(path: Path, cloud: dict[str, np.ndarray]) -> None:
     meshio.write(path, to_meshio(cloud), file_format="vtk", binary=True)
 
 
-@register(".xdmf")
-def _write_xdmf(path: Path, cloud: dict[str, np.ndarray]) -> None:
-    # XML data keeps everything in the one file (no .h5 beside it that the rename would orphan).
-    meshio.xdmf.write(path, to_meshio(cloud), data_format="XML")
+@register("cloud", ".vtu")
+def _write_cloud_vtu(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    _write_vtu(path, to_meshio(cloud))
+
+
+@register("cloud", ".xdmf")
+def _write_cloud_xdmf(path: Path, cloud: dict[str, np.ndarray]) -> None:
+    _write_xdmf(path, to_meshio(cloud))
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:

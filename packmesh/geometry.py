@@ -9,6 +9,7 @@ shapes, cavities and several volumes.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -96,6 +97,30 @@ class Container:
         human-made model."""
         h = (float(np.prod(self.bbox[1] - self.bbox[0])) / max(count, 1)) ** (1.0 / 3.0)
         return self._locator.lattice_inside(h, _LATTICE_SHIFT)
+
+    def sample(
+        self, n: int, rng: np.random.Generator, exclude: Callable[[np.ndarray], np.ndarray] | None = None
+    ) -> np.ndarray:
+        """(n, 3) points drawn uniformly inside the container (rejection from its bounding box).
+
+        ``exclude`` ((k, 3) points -> (k,) bool) rejects points too, e.g. those covered by the
+        boundary spheres (the paper's hatched region is then what is sampled).
+        """
+        lo, hi = self.bbox
+        fill = self.volume / float(np.prod(hi - lo))
+        if exclude is not None:
+            fill *= 0.5  # a first guess of the share left; the loop tops up what is missing
+        out: list[np.ndarray] = []
+        have = 0
+        while have < n:
+            batch = int(1.2 * (n - have) / max(fill, 1e-3)) + 64
+            p = rng.uniform(lo, hi, size=(batch, 3))
+            p = p[self.contains(p)]
+            if exclude is not None:
+                p = p[~exclude(p)]
+            out.append(p)
+            have += len(p)
+        return np.concatenate(out)[:n]
 
 
 # Golden-ratio offsets of the sample lattice within its cell.

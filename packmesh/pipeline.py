@@ -12,11 +12,12 @@ from pathlib import Path
 import numpy as np
 
 from . import boundary as boundary_mod
-from . import export, geometry, kernels, metrics
+from . import export, geometry, metrics
 from .boundary import BoundarySpheres
 from .errors import GeometryError, InputError, ResourceError
 from .geometry import Container
 from .packing import PackingParameters, estimate_radius, relax_and_shrink
+from .packing.neighbours import cell_order
 
 # Bytes per sphere at peak (positions, forces, velocities, neighbour lists and their
 # temporaries) and per lattice sample point, measured on the unit cube, with headroom.
@@ -125,32 +126,6 @@ def check_memory(n: int, n_boundary: int, where: str) -> None:
         )
 
 
-def seed_points(
-    container: Container, n: int, rng: np.random.Generator, walls: BoundarySpheres | None = None
-) -> np.ndarray:
-    """(n, 3) points drawn uniformly inside the container (rejection from its bounding box).
-
-    With ``walls``, only from the part not covered by the boundary spheres (the paper's
-    hatched region): a start inside the boundary layer, e.g. in the pocket of a convex corner,
-    is held there by the boundary spheres around it and never frees itself.
-    """
-    lo, hi = container.bbox
-    fill = container.volume / float(np.prod(hi - lo))
-    if walls is not None:
-        fill *= 0.5  # a first guess of the uncovered share; the loop tops up what is missing
-    out: list[np.ndarray] = []
-    have = 0
-    while have < n:
-        batch = int(1.2 * (n - have) / max(fill, 1e-3)) + 64
-        p = rng.uniform(lo, hi, size=(batch, 3))
-        p = p[container.contains(p)]
-        if walls is not None:
-            p = p[~metrics.covered(p, walls.points, walls.radius)]
-        out.append(p)
-        have += len(p)
-    return np.concatenate(out)[:n]
-
-
 def resolve_count(container: Container, n: int | None, radius: float | None, phi: float) -> tuple[int, float]:
     """The sphere count and eq. 5 radius from either ``n`` or a target ``radius``."""
     if (n is None) == (radius is None):
@@ -171,7 +146,7 @@ def pack(
     radius: float | None = None,
     overlap: float = 0.5,
     seed: int = 0,
-    method: str = "fire",
+    method: str | None = None,
     volumes: list[int] | None = None,
     physical: list[str] | None = None,
     allow_shell: bool = False,
@@ -182,8 +157,9 @@ def pack(
 
     ``geometry_source`` is a file path (any format :func:`packmesh.geometry.load` reads) or
     a loaded :class:`~packmesh.geometry.Container`. Every random choice flows from one
-    ``numpy.random.Generator`` seeded with ``seed``. ``progress(phase, iteration, molr,
-    density)`` is called now and then during long phases.
+    ``numpy.random.Generator`` seeded with ``seed``. ``method`` ("fire" or "paper") overrides
+    ``params.method`` when given (the default method is ``PackingParameters``'s, "fire").
+    ``progress(phase, iteration, molr, density)`` is called now and then during long phases.
     """
     t_start = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -193,7 +169,9 @@ def pack(
         seconds[name] = round(now - t0, 4)
         return now
 
-    params = replace(params or PackingParameters(), method=method)
+    params = params or PackingParameters()
+    if method is not None:
+        params = replace(params, method=method)
     boundary_mod.target_spacing(1.0, overlap)  # validates the overlap rate before any work
     t = time.perf_counter()
     container = (
@@ -217,9 +195,12 @@ def pack(
             f"{where}: the boundary spheres (radius {r_est:.3g}) fill the whole container, which is "
             "thinner than two of them; use a larger n"
         )
-    x0 = seed_points(container, n, rng, walls)
+    # seeds only in the part not covered by the boundary spheres (the paper's hatched region): a
+    # start inside the boundary layer, e.g. in the pocket of a convex corner, is held there by
+    # the boundary spheres around it and never frees itself
+    x0 = container.sample(n, rng, exclude=lambda p: metrics.covered(p, walls.points, walls.radius))
     # neighbours in space near each other in memory: the engine's pair loops stay in cache
-    x0 = x0[kernels.cell_order(np.ascontiguousarray(x0.T), 2.0 * r_est)]
+    x0 = x0[cell_order(np.ascontiguousarray(x0.T), 2.0 * r_est)]
     t = lap("seeding", t)
     result = relax_and_shrink(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import export, gmsh_adapter
-from .errors import GeometryError, InputError, OutputError
+from .errors import GeometryError, InputError
 
 # Dihedral angles (degrees) below which a tetrahedron is counted as a sliver in the report.
 SLIVER_ANGLES = (5.0, 10.0)
@@ -40,7 +40,6 @@ _RATIO_BINS = np.linspace(0.0, 1.0, 11)
 _EDGES = ((0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2), (2, 3, 0, 1))
 # Faces of a positively oriented tetrahedron, counter-clockwise seen from outside.
 _FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
-MESH_SUFFIXES = (".msh", ".vtu", ".xdmf")
 _NEEDS_CAD = ("tetra needs a CAD container (.geo, .step, .brep, .iges), whose boundary nodes carry their "
               "surface triangulation")
 
@@ -83,23 +82,19 @@ class TetMesh:
 
     def write(self, path: str | Path) -> None:
         """Write the mesh: ``.msh`` (gmsh 4.1), ``.vtu`` or ``.xdmf``; atomically."""
-        check_mesh_path(path)
-        suffix = Path(path).suffix.lower()
-        mesh = self.to_meshio()
-        with export.atomic_path(path) as tmp:
-            if suffix == ".msh":
-                meshio.gmsh.write(tmp, _msh_ready(mesh), fmt_version="4.1", binary=False)
-            elif suffix == ".xdmf":
-                meshio.xdmf.write(tmp, mesh, data_format="XML")
-            else:
-                meshio.write(tmp, mesh, file_format="vtu")
+        export.write(path, self.to_meshio(), kind="mesh")
 
 
 def check_mesh_path(path: str | Path) -> None:
     """Fail early if ``path`` is not a mesh format packmesh writes or cannot be created."""
-    if Path(path).suffix.lower() not in MESH_SUFFIXES:
-        raise OutputError(f"{path}: unknown mesh format '{Path(path).suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
-    export.check_folder(path)
+    export.check_writable(path, kind="mesh")
+
+
+# gmsh's own format needs the blocks and tags of a tetrahedral mesh (the other mesh formats are
+# meshio's, registered in packmesh.export)
+@export.register("mesh", ".msh")
+def _write_msh(path: Path, mesh: meshio.Mesh) -> None:
+    meshio.gmsh.write(path, _msh_ready(mesh), fmt_version="4.1", binary=False)
 
 
 def check_tet_source(geometry_path: str | Path) -> None:

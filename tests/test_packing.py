@@ -6,9 +6,8 @@ import pytest
 from conftest import inside_bracket, inside_cube
 
 import packmesh
-from packmesh import kernels
 from packmesh.metrics import max_overlap_rate
-from packmesh.packing import OverlapSystem, growth_factor
+from packmesh.packing import OverlapSystem, SphereState, forces, growth_factor, neighbours
 
 TOL = 2.0e-4
 
@@ -161,7 +160,7 @@ def test_force_kernel_matches_pairwise_sums():
     def inside(p):
         return p[:, 2] < 1.0
 
-    system = OverlapSystem(x, r, b, rb, 0.3, nb, inside)
+    system = OverlapSystem.of(x, r, b, rb, 0.3, nb, inside)
     force, count, molr, energy = system.forces()
     reach = 1.3 * r.max() + rb.max()  # the boundary list's cutoff: both radii and the skin
     f_ref, c_ref, m_ref, e_ref = _brute_force(x, r, b, rb, nb, ~inside(x), reach)
@@ -172,10 +171,9 @@ def test_force_kernel_matches_pairwise_sums():
 
     # the branch-free kernels of the compiled FIRE loop give the same forces and molr
     pull = np.zeros((3, system.n))
-    w = kernels.internal_pull(system.X, system.r, system.i, system.j, pull)
-    w_b, molr_out = kernels.boundary_pull(
-        system.X, system.r, system.B, system.rb, system.NB, system.bi, system.bj, system._escaped(), pull
-    )
+    lists = system.lists
+    w = forces.internal_pull(system.X, system.r, lists.i, lists.j, pull)
+    w_b, molr_out = forces.boundary_pull(system.X, system.r, system.walls, lists.bi, lists.bj, system.escaped(), pull)
     assert np.allclose(pull.T, f_ref, rtol=1e-12, atol=1e-14)
     w = max(w, w_b)
     assert max(w / (1.0 + w), molr_out) == pytest.approx(m_ref, rel=1e-12)
@@ -188,11 +186,11 @@ def test_plugs_only_in_a_packing_that_has_come_apart():
     r = np.full(len(x), 0.1)
     x[1] = x[0] + [0.0, 0.0, 0.19]
     x[2] = x[1] + [0.0, 0.0, 0.19]
-    system = OverlapSystem(x, r, np.zeros((0, 3)), np.zeros(0), 0.3)
+    system = OverlapSystem.of(x, r, np.zeros((0, 3)), np.zeros(0), 0.3)
     plug = system.plugs(TOL)
     assert plug is not None and list(plug) == [1]  # the middle sphere carries both overlaps
     # the same overlaps in a packing whose contacts span it: jammed, no plug
-    system = OverlapSystem(x, np.full(len(x), 0.1055), np.zeros((0, 3)), np.zeros(0), 0.3)
+    system = OverlapSystem.of(x, np.full(len(x), 0.1055), np.zeros((0, 3)), np.zeros(0), 0.3)
     assert system.plugs(TOL) is None
 
 
@@ -203,11 +201,11 @@ def test_linked_cell_pairs_match_a_kd_tree():
     x = rng.uniform(-1.0, 2.0, (2000, 3)) * [1.0, 0.2, 3.0]  # a flat, tall box: uneven cell counts
     b = rng.uniform(-1.0, 2.0, (700, 3))
     cutoff = 0.15
-    i, j = kernels.grid_pairs(np.ascontiguousarray(x.T), None, cutoff)
+    i, j = neighbours.grid_pairs(np.ascontiguousarray(x.T), None, cutoff)
     found = {tuple(sorted(p)) for p in zip(i.tolist(), j.tolist())}
     assert len(found) == len(i)  # each pair once
     assert found == set(map(tuple, cKDTree(x).query_pairs(cutoff, output_type="ndarray").tolist()))
-    i, j = kernels.grid_pairs(np.ascontiguousarray(x.T), np.ascontiguousarray(b.T), cutoff)
+    i, j = neighbours.grid_pairs(np.ascontiguousarray(x.T), np.ascontiguousarray(b.T), cutoff)
     m = cKDTree(x).sparse_distance_matrix(cKDTree(b), cutoff, output_type="ndarray")
     assert set(zip(i.tolist(), j.tolist())) == set(zip(m["i"].tolist(), m["j"].tolist()))
 
@@ -216,19 +214,34 @@ def test_cell_order_resort_keeps_every_sphere_its_identity():
     rng = np.random.default_rng(3)
     x = rng.uniform(0.0, 1.0, (400, 3)) * [1.0, 0.3, 2.0]
     P = np.ascontiguousarray(x.T)
-    order = kernels.cell_order(P, 0.1)
+    order = neighbours.cell_order(P, 0.1)
     assert np.array_equal(np.sort(order), np.arange(400))
-    assert len(kernels.cell_order(np.zeros((3, 0)), 0.1)) == 0
+    assert len(neighbours.cell_order(np.zeros((3, 0)), 0.1)) == 0
     # along the order the cell keys (x-major, z fastest) never decrease, ties in input order
-    size, lo, dims = kernels._layout(P, 0.1)
+    size, lo, dims = neighbours._layout(P, 0.1)
     c = np.clip(np.floor((P - lo[:, None]) / size).astype(np.int64), 1, dims[:, None] - 2)
     keys = (c[0] * dims[1] + c[1]) * dims[2] + c[2]
     assert np.array_equal(order, np.argsort(keys, kind="stable"))
     # a grid built on the sorted points visits them in memory order
-    assert np.array_equal(kernels.CellGrid(np.ascontiguousarray(P[:, order]), 0.1).order, np.arange(400))
+    assert np.array_equal(neighbours.CellGrid(np.ascontiguousarray(P[:, order]), 0.1).order, np.arange(400))
 
-    system = OverlapSystem(x, np.full(400, 0.05), np.zeros((0, 3)), np.zeros(0), 0.3)
-    moved = system.sort()
-    assert np.array_equal(np.sort(moved), np.arange(400))
-    assert np.array_equal(system.x, x[system.ids]) and np.array_equal(system.ids, moved)
-    assert np.array_equal(system.x[np.argsort(system.ids)], x)
+    # every per-sphere array of the state follows a permutation and a removal
+    state = SphereState(x, np.full(400, 0.05))
+    v = state.register("v", np.arange(1200.0).reshape(3, 400))
+    state.permute(order)
+    assert np.array_equal(state.X.T, x[state.ids]) and np.array_equal(state.ids, order)
+    assert np.array_equal(state["v"], v[:, state.ids]) and state.X.flags.c_contiguous
+    state.remove(np.array([0, 7]))
+    assert state.n == 398 and len(state.r) == 398 and state["v"].shape == (3, 398)
+    assert np.array_equal(state.X.T, x[state.ids]) and np.array_equal(state["v"], v[:, state.ids])
+    assert set(order[[0, 7]]).isdisjoint(state.ids)
+
+def test_method_given_in_the_parameters_runs(geometries):
+    # pack(method=...) overrides params.method only when given
+    params = packmesh.PackingParameters(method="paper")
+    a = packmesh.pack(geometries / "cube.geo", 100, seed=5, params=params)
+    b = packmesh.pack(geometries / "cube.geo", 100, seed=5, method="paper")
+    assert a.report["method"] == a.report["parameters"]["method"] == "paper"
+    assert np.array_equal(a.centres, b.centres) and a.report["iterations"] == b.report["iterations"]
+    c = packmesh.pack(geometries / "cube.geo", 100, seed=5, method="fire", params=params)
+    assert c.report["method"] == "fire" and c.report["iterations"] != a.report["iterations"]

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from packmesh import load_geometry, read_npz
+from packmesh.boundary_nodes import feature_class, thin_cloud
 from packmesh.cli import main
-from packmesh.quality import feature_class, load_packing, node_quality, thin_cloud
+from packmesh.metrics import load_packing, node_quality
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 GROUP_KEYS = {"n", "domain", "nearest_neighbour", "separation_distance", "fill_distance", "fill_distance_point",

@@ -1,4 +1,4 @@
-"""Numbers that describe a packing: densities, contacts, coordination, overlaps.
+"""Numbers that describe a sphere packing: densities, contacts, coordination, overlaps, structure.
 
 Volumes of regions that have no closed form (the inside of the boundary spheres' inner
 envelope, the bulk region far from the walls) are measured on a regular lattice of sample
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import kernels
-from .geometry import Container
+from ..geometry import Container
+from ..packing.neighbours import CellGrid
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: 
     if len(centres) == 0 or len(points) == 0:
         return out
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(centres),))
-    grid = kernels.CellGrid(np.ascontiguousarray(np.asarray(centres, dtype=np.float64).T), float(radius.max()))
+    grid = CellGrid(np.ascontiguousarray(np.asarray(centres, dtype=np.float64).T), float(radius.max()))
     for lo in range(0, len(points), chunk):
         out[lo : lo + chunk] = grid.covers(np.ascontiguousarray(points[lo : lo + chunk].T, dtype=np.float64), radius)
     return out

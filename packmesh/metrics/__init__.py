@@ -1,0 +1,25 @@
+"""Numbers that describe a result: the sphere packing (:mod:`.spheres`) and the node set
+(:mod:`.nodes`)."""
+
+from .nodes import circumcentres, load_packing, node_quality, quality_report, spacing_statistics, voronoi_candidates
+from .spheres import (
+    Lattice,
+    bulk_density,
+    contacts,
+    coordination_histogram,
+    coordination_numbers,
+    covered,
+    envelope_volume,
+    max_overlap_rate,
+    radial_distribution,
+    sphere_volume,
+    wall_density_profile,
+    wall_distance,
+)
+
+__all__ = [
+    "Lattice", "bulk_density", "circumcentres", "contacts", "coordination_histogram", "coordination_numbers",
+    "covered", "envelope_volume", "load_packing", "max_overlap_rate", "node_quality", "quality_report",
+    "radial_distribution", "spacing_statistics", "sphere_volume", "voronoi_candidates", "wall_density_profile",
+    "wall_distance",
+]

@@ -1,0 +1,210 @@
+"""The compiled pair loops: overlap forces of the harmonic contact energy, and the wall.
+
+For the energy ``E = 1/2 sum_ij max(0, r_i + r_j - d_ij)^2`` each overlapping pair adds
+``w (x_i - x_j)`` with ``w = overlap / d_ij`` to sphere i (and the opposite to j for internal
+pairs); the paper's relaxation (eqs. 2-3) and FIRE both move along these forces. Pairs are
+stored once (i < j), so each force is added to both ends and the loops are serial.
+
+The wall is one-sided for a sphere flagged ``escaped`` (its centre is outside the container):
+instead of the symmetric push, which would drive it further out, it is pushed back along the
+inward normal of each boundary sphere whose tangent plane it is behind, by the touching depth
+``r_i + r_b + out`` (:func:`wall_push`, shared by every loop over boundary pairs).
+
+One fused loop per list reads both centres, tests the overlap and adds the force without
+temporaries; in NumPy the same work is a dozen gathers and ``np.bincount`` scatters per pair.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from .neighbours import JIT
+
+
+class Walls(NamedTuple):
+    """The fixed boundary spheres as the kernels read them."""
+
+    #: (3, m) centres
+    B: np.ndarray
+    #: (m,) radii
+    rb: np.ndarray
+    #: (3, m) outward unit normals, or (3, 0) when the wall is not one-sided
+    NB: np.ndarray
+
+
+@nb.njit(**JIT)
+def behind(d0: float, d1: float, d2: float, NB: np.ndarray, b: int) -> float:
+    """How far the offset (d0, d1, d2) from boundary sphere b lies beyond its tangent plane
+    (positive: behind the wall)."""
+    return d0 * NB[0, b] + d1 * NB[1, b] + d2 * NB[2, b]
+
+
+@nb.njit(**JIT)
+def wall_push(F: np.ndarray, a: int, d0: float, d1: float, d2: float, rs: float, NB: np.ndarray, b: int) -> float:
+    """The one-sided wall: if the centre of sphere a, at offset (d0, d1, d2) from boundary
+    sphere b, is behind b's tangent plane, add to F[:, a] the push along b's inward normal by
+    the touching depth and return that depth; else return 0."""
+    out = behind(d0, d1, d2, NB, b)
+    if out <= 0.0:
+        return 0.0
+    ov = rs + out
+    F[0, a] -= NB[0, b] * ov
+    F[1, a] -= NB[1, b] * ov
+    F[2, a] -= NB[2, b] * ov
+    return ov
+
+
+@nb.njit(**JIT)
+def internal_forces(
+    X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray, count: np.ndarray
+) -> tuple[float, float]:
+    """Add the overlap forces of internal pairs (i[p], j[p]) to F (3, n) and their contacts to
+    count (n,). Returns (largest overlap rate, sum of squared overlaps)."""
+    molr = 0.0
+    e2 = 0.0
+    x0, x1, x2 = X[0], X[1], X[2]
+    f0, f1, f2 = F[0], F[1], F[2]
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0 = x0[a] - x0[b]
+        d1 = x1[a] - x1[b]
+        d2 = x2[a] - x2[b]
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        rs = r[a] + r[b]
+        if dd < rs * rs:
+            dist = np.sqrt(dd)
+            ov = rs - dist
+            w = ov / max(dist, 1e-300)
+            f0[a] += w * d0
+            f1[a] += w * d1
+            f2[a] += w * d2
+            f0[b] -= w * d0
+            f1[b] -= w * d1
+            f2[b] -= w * d2
+            count[a] += 1
+            count[b] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+    return molr, e2
+
+
+@nb.njit(**JIT)
+def behind_wall(X: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, flag: np.ndarray) -> int:
+    """Mark in flag (n,) the internal spheres whose centre is behind the tangent plane of a
+    boundary sphere of their list (pairs (i[p], j[p])); returns how many were marked."""
+    B, NB = walls.B, walls.NB
+    marked = 0
+    for p in range(i.shape[0]):
+        a = i[p]
+        if flag[a]:
+            continue
+        b = j[p]
+        if behind(X[0, a] - B[0, b], X[1, a] - B[1, b], X[2, a] - B[2, b], NB, b) > 0.0:
+            flag[a] = True
+            marked += 1
+    return marked
+
+
+@nb.njit(**JIT)
+def boundary_forces(
+    X: np.ndarray, r: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, escaped: np.ndarray,
+    F: np.ndarray, count: np.ndarray,
+) -> tuple[float, float]:
+    """Add the forces of internal-boundary pairs to F and count; returns (molr, sum ov^2).
+
+    A pair overlaps as two spheres do, except that a sphere flagged ``escaped`` gets the
+    one-sided push (:func:`wall_push`) from each boundary sphere it is behind.
+    """
+    B, rb, NB = walls.B, walls.rb, walls.NB
+    molr = 0.0
+    e2 = 0.0
+    one_sided = NB.shape[1] > 0
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0 = X[0, a] - B[0, b]
+        d1 = X[1, a] - B[1, b]
+        d2 = X[2, a] - B[2, b]
+        rs = r[a] + rb[b]
+        if one_sided and escaped[a]:
+            ov = wall_push(F, a, d0, d1, d2, rs, NB, b)
+            if ov > 0.0:
+                count[a] += 1
+                molr = max(molr, ov / rs)
+                e2 += ov * ov
+                continue
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        if dd < rs * rs:
+            dist = np.sqrt(dd)
+            ov = rs - dist
+            w = ov / max(dist, 1e-300)
+            F[0, a] += w * d0
+            F[1, a] += w * d1
+            F[2, a] += w * d2
+            count[a] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+    return molr, e2
+
+
+@nb.njit(**JIT)
+def internal_pull(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray) -> float:
+    """Add the overlap forces of internal pairs to F (3, n); returns the largest
+    w = (ri + rj) / d - 1 (overlap over distance; the overlap rate is w / (1 + w)).
+
+    Branch-free: a pair that does not overlap adds a zero force, which is cheaper than the
+    mispredicted branch around it (about half the pairs of a Verlet list overlap)."""
+    wmax = 0.0
+    x0, x1, x2 = X[0], X[1], X[2]
+    f0, f1, f2 = F[0], F[1], F[2]
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0 = x0[a] - x0[b]
+        d1 = x1[a] - x1[b]
+        d2 = x2[a] - x2[b]
+        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+        w = max((r[a] + r[b]) / np.sqrt(dd) - 1.0, 0.0)
+        f0[a] += w * d0
+        f1[a] += w * d1
+        f2[a] += w * d2
+        f0[b] -= w * d0
+        f1[b] -= w * d1
+        f2[b] -= w * d2
+        wmax = max(wmax, w)
+    return wmax
+
+
+@nb.njit(**JIT)
+def boundary_pull(
+    X: np.ndarray, r: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, escaped: np.ndarray, F: np.ndarray,
+) -> tuple[float, float]:
+    """:func:`boundary_forces` without contact counts, branch-free for spheres that are not
+    escaped. Returns (largest w of ordinary pairs, largest overlap rate of escaped pushes)."""
+    B, rb, NB = walls.B, walls.rb, walls.NB
+    wmax = 0.0
+    molr_out = 0.0
+    one_sided = NB.shape[1] > 0
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0 = X[0, a] - B[0, b]
+        d1 = X[1, a] - B[1, b]
+        d2 = X[2, a] - B[2, b]
+        rs = r[a] + rb[b]
+        if one_sided and escaped[a]:
+            ov = wall_push(F, a, d0, d1, d2, rs, NB, b)
+            if ov > 0.0:
+                molr_out = max(molr_out, ov / rs)
+                continue
+        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+        w = max(rs / np.sqrt(dd) - 1.0, 0.0)
+        F[0, a] += w * d0
+        F[1, a] += w * d1
+        F[2, a] += w * d2
+        wmax = max(wmax, w)
+    return wmax, molr_out

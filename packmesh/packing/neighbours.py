@@ -1,0 +1,321 @@
+"""Neighbours: a linked-cell grid, the cell order of the spheres, and Verlet lists.
+
+The grid sorts points into cubic cells by a counting sort (x-major, z fastest), so that the
+three cells along z of each of the 9 columns around a point are one contiguous range; the pair
+searches are O(n + m). Spheres stored in the grid's cell order (:func:`cell_order`) are read as
+a few forward streams by every pair loop. :class:`VerletLists` keeps the internal and
+internal-boundary pairs within a cutoff of two radii plus a skin, rebuilt only when the two
+spheres that moved farthest since the last build could have closed the skin.
+
+Coordinates are (3, n) float64 rows; pair indices are int32 arrays.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+JIT = {"cache": True, "nogil": True, "boundscheck": False}
+
+
+@nb.njit(**JIT)
+def _cells(P: np.ndarray, lo: np.ndarray, size: float, dims: np.ndarray) -> np.ndarray:
+    """(3, n) cell coordinates of the points P, clamped to the inner cells [1, dims - 2] so
+    that the neighbour cells of every point exist. Clamping is safe: a point beyond the
+    outer (empty) layer of cells is farther than one cell size from every point of the grid."""
+    n = P.shape[1]
+    c = np.empty((3, n), dtype=np.int64)
+    for k in range(3):
+        for a in range(n):
+            v = int(np.floor((P[k, a] - lo[k]) / size))
+            c[k, a] = min(max(v, 1), dims[k] - 2)
+    return c
+
+
+@nb.njit(**JIT)
+def _sort_cells(c: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Counting sort of points by cell (x-major, z fastest): (order (m,) int32, start
+    (cells + 1,) int64), the points of cell k being order[start[k]:start[k + 1]]."""
+    m = c.shape[1]
+    cells = dims[0] * dims[1] * dims[2]
+    start = np.zeros(cells + 1, dtype=np.int64)
+    key = np.empty(m, dtype=np.int64)
+    for a in range(m):
+        key[a] = (c[0, a] * dims[1] + c[1, a]) * dims[2] + c[2, a]
+        start[key[a] + 1] += 1
+    for k in range(cells):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    order = np.empty(m, dtype=np.int32)
+    for a in range(m):
+        order[fill[key[a]]] = a
+        fill[key[a]] += 1
+    return order, start
+
+
+@nb.njit(**JIT)
+def _grid_pairs(
+    P: np.ndarray, cell: np.ndarray, Qs: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
+    dims: np.ndarray, cutoff2: float, out_i: np.ndarray, out_j: np.ndarray,
+) -> int:
+    """The pair loop of :meth:`CellGrid.pairs` between other points P and the grid: Qs is the
+    grid's points in cell order, so the candidates of a cell range are read contiguously.
+    Writes pairs while they fit in out_i / out_j and returns how many there are in all."""
+    n = P.shape[1]
+    last = out_i.shape[0] - 1
+    d1, d2 = dims[1], dims[2]
+    found = 0
+    for a in range(n):
+        pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                base = ((cell[0, a] + ox) * d1 + (cell[1, a] + oy)) * d2 + cell[2, a]
+                for t in range(cell_start[base - 1], cell_start[base + 2]):
+                    e0 = pa0 - Qs[0, t]
+                    e1 = pa1 - Qs[1, t]
+                    e2 = pa2 - Qs[2, t]
+                    # branch-free: every candidate is written, and kept by advancing found
+                    # (about half are in range, a branch on it would be mispredicted often)
+                    slot = min(found, last)
+                    out_i[slot] = a
+                    out_j[slot] = order[t]
+                    found += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
+    return found
+
+
+@nb.njit(**JIT)
+def _self_pairs(
+    Qs: np.ndarray, order: np.ndarray, cell_start: np.ndarray, dims: np.ndarray, cutoff2: float,
+    out_i: np.ndarray, out_j: np.ndarray,
+) -> int:
+    """The pairs within the grid's own points, each once, visited in cell order: each point
+    against the rest of its own column (from the next point on) and the 4 columns ahead of
+    it, so that both ends of every candidate are read from the sorted copy Qs. Writes
+    original indices (order[.]); branch-free like :func:`_grid_pairs`."""
+    d1, d2 = dims[1], dims[2]
+    last = out_i.shape[0] - 1
+    found = 0
+    for c in range(dims[0] * d1 * d2):
+        for a in range(cell_start[c], cell_start[c + 1]):
+            pa0, pa1, pa2 = Qs[0, a], Qs[1, a], Qs[2, a]
+            ia = order[a]
+            for col in range(5):
+                # own column, then (0, +1) and (+1, -1..+1) in (x, y): all later in the order
+                ox = 0 if col < 2 else 1
+                oy = col if col < 2 else col - 3
+                base = c + (ox * d1 + oy) * d2
+                first = a + 1 if col == 0 else cell_start[base - 1]
+                for t in range(first, cell_start[base + 2]):
+                    e0 = pa0 - Qs[0, t]
+                    e1 = pa1 - Qs[1, t]
+                    e2 = pa2 - Qs[2, t]
+                    slot = min(found, last)
+                    out_i[slot] = ia
+                    out_j[slot] = order[t]
+                    found += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
+    return found
+
+
+@nb.njit(**JIT)
+def _by_first(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i, j) reordered by i (counting sort, stable), so that the pair loops read
+    the first ends in memory order. The grid visits the spheres in the order of their last
+    re-sort (:func:`cell_order`) except for those that have changed cells since, so this is
+    close to the identity and its writes nearly sequential."""
+    start = np.zeros(n + 1, dtype=np.int64)
+    for p in range(i.shape[0]):
+        start[i[p] + 1] += 1
+    for a in range(n):
+        start[a + 1] += start[a]
+    si = np.empty_like(i)
+    sj = np.empty_like(j)
+    for p in range(i.shape[0]):
+        q = start[i[p]]
+        si[q] = i[p]
+        sj[q] = j[p]
+        start[i[p]] = q + 1
+    return si, sj
+
+
+# The grid never has more cells than this many per point (a coarser cell only adds candidates).
+_CELLS_PER_POINT = 8
+
+
+def _layout(
+    Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """The cells of a :class:`CellGrid` of the (3, m) points Q: (edge, lower corner (3,) of
+    the first cell, cells per axis (3,)); the edge is at least ``size``."""
+    lo = Q.min(axis=1) if lo is None else lo
+    hi = Q.max(axis=1) if hi is None else hi
+    span = hi - lo
+    size = max(size, (float(np.prod(span + size)) / (_CELLS_PER_POINT * max(Q.shape[1], 1))) ** (1.0 / 3.0))
+    corner = np.ascontiguousarray(lo - size, dtype=np.float64)
+    return size, corner, np.floor((span + 2.0 * size) / size).astype(np.int64) + 2
+
+
+def cell_order(P: np.ndarray, size: float) -> np.ndarray:
+    """(n,) the order of the (3, n) points P in which a :class:`CellGrid` of edge ``size``
+    visits them (cells x-major, z fastest; stable within a cell). Points stored in this order
+    are read as a few forward streams by the pair loops (each neighbour column and slab is a
+    fixed distance ahead in memory), which the hardware prefetches, and a grid built on them
+    has the identity as its order."""
+    if P.shape[1] == 0:
+        return np.zeros(0, dtype=np.int32)
+    size, lo, dims = _layout(P, size)
+    return _sort_cells(_cells(P, lo, size, dims), dims)[0]
+
+
+class CellGrid:
+    """The (3, m) points Q sorted into cubic cells of edge ``size`` (linked cells as a counting
+    sort): built once for points that do not move (the boundary spheres) and asked for the
+    pairs within any cutoff up to ``size``. The box is Q's bounding box (or ``lo``-``hi``)
+    with one empty layer of cells around it."""
+
+    def __init__(self, Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None):
+        self.size, self.lo, self.dims = _layout(Q, size, lo, hi)
+        self.order, self.start = _sort_cells(_cells(Q, self.lo, self.size, self.dims), self.dims)
+        self.Qs = np.ascontiguousarray(Q[:, self.order])
+
+    def pairs(
+        self, P: np.ndarray, cutoff: float, expect: int = 0, same: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i into P, j into Q) closer than ``cutoff`` <= size, ordered by i; with
+        ``same`` P is Q and each pair is given once. ``expect`` guesses the count
+        (the last build's): one pass fills lists of that size, a second runs only if they
+        were too small. Returns int32 arrays."""
+        if cutoff > self.size:
+            raise ValueError("cutoff larger than the cell size")
+        if P.shape[1] == 0 or self.Qs.shape[1] == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.int32)
+        cp = None if same else _cells(P, self.lo, self.size, self.dims)
+        capacity = int(1.1 * expect) + 1024
+        while True:
+            out_i = np.empty(capacity, dtype=np.int32)
+            out_j = np.empty(capacity, dtype=np.int32)
+            if cp is None:
+                found = _self_pairs(self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j)
+            else:
+                found = _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j)
+            if found < capacity:  # the last slot is scratch while the lists overflow
+                if cp is None:
+                    return _by_first(out_i[:found], out_j[:found], P.shape[1])
+                return out_i[:found].copy(), out_j[:found].copy()
+            capacity = found + 1
+
+    def covers(self, P: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """(n,) bool: whether each of the (3, n) points P lies inside a sphere centred on a grid
+        point, with its ``radius`` (m,) (at most the cell size)."""
+        if float(np.max(radius, initial=0.0)) > self.size:
+            raise ValueError("radius larger than the cell size")
+        out = np.zeros(P.shape[1], dtype=np.bool_)
+        if self.Qs.shape[1] and P.shape[1]:
+            rs2 = np.ascontiguousarray(np.asarray(radius, dtype=np.float64)[self.order] ** 2)
+            _covered(P, _cells(P, self.lo, self.size, self.dims), self.Qs, rs2, self.start, self.dims, out)
+        return out
+
+
+@nb.njit(**JIT)
+def _covered(
+    P: np.ndarray, cell: np.ndarray, Qs: np.ndarray, rs2: np.ndarray, cell_start: np.ndarray, dims: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """out[a] = whether P[:, a] lies inside some sphere (Qs[:, t], sqrt(rs2[t])) of the grid;
+    the search of a point stops at its first covering sphere."""
+    d1, d2 = dims[1], dims[2]
+    for a in range(P.shape[1]):
+        pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
+        hit = False
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                base = ((cell[0, a] + ox) * d1 + (cell[1, a] + oy)) * d2 + cell[2, a]
+                for t in range(cell_start[base - 1], cell_start[base + 2]):
+                    e0 = pa0 - Qs[0, t]
+                    e1 = pa1 - Qs[1, t]
+                    e2 = pa2 - Qs[2, t]
+                    if e0 * e0 + e1 * e1 + e2 * e2 < rs2[t]:
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        out[a] = hit
+
+
+def grid_pairs(
+    P: np.ndarray, Q: np.ndarray | None, cutoff: float, expect: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs closer than ``cutoff`` between the (3, n) points P and the (3, m) points Q, or
+    within P (each pair once) when Q is None: linked cells of size >= ``cutoff``, the
+    three cells along z of each of the 9 columns around a point being one contiguous range.
+    O(n + m). Returns int32 index arrays (i into P, j into Q or P), ordered by i."""
+    if Q is None:
+        if P.shape[1] == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.int32)
+        return CellGrid(P, cutoff).pairs(P, cutoff, expect, same=True)
+    if P.shape[1] == 0 or Q.shape[1] == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.int32)
+    lo = np.minimum(P.min(axis=1), Q.min(axis=1))
+    hi = np.maximum(P.max(axis=1), Q.max(axis=1))
+    return CellGrid(Q, cutoff, lo, hi).pairs(P, cutoff, expect)
+
+
+
+class VerletLists:
+    """The internal pairs and internal-boundary pairs closer than two radii plus a skin.
+
+    ``skin`` is a fraction of the largest radius; ``skin_length`` is that length at the last
+    build. The lists stay valid while no two spheres together have moved farther than the
+    skin less twice the largest growth since the build (:meth:`slack`).
+    """
+
+    def __init__(self, skin: float):
+        self.skin = skin
+        self.skin_length = 0.0
+        self.rmax = 0.0
+        self.i = self.j = self.bi = self.bj = np.zeros(0, dtype=np.int32)
+        self.X_ref = np.zeros((3, 0))
+        self.r_ref = np.zeros(0)
+        self.rebuilds = 0
+        self._bgrid: CellGrid | None = None
+
+    def cutoff(self, r: np.ndarray) -> float:
+        """The internal pairs' list cutoff: two radii and the skin, from the largest radius."""
+        return (2.0 + self.skin) * float(r.max())
+
+    def build(self, X: np.ndarray, r: np.ndarray, B: np.ndarray, rb: np.ndarray) -> None:
+        """Find the pairs of the (3, n) centres X with radii r, and against the fixed (3, m)
+        boundary centres B with radii rb."""
+        rmax = float(r.max())
+        self.rmax = rmax
+        self.skin_length = self.skin * rmax
+        self.i, self.j = grid_pairs(X, None, self.cutoff(r), len(self.i))
+        if B.shape[1]:
+            cutoff = rmax + float(rb.max()) + self.skin_length
+            # the boundary spheres never move: their cells are sorted once, and again only
+            # when the cutoff has outgrown the cells (pre-expansion) or shrunk well below them
+            if self._bgrid is None or not 0.8 * self._bgrid.size <= cutoff <= self._bgrid.size:
+                self._bgrid = CellGrid(B, cutoff)
+            self.bi, self.bj = self._bgrid.pairs(X, cutoff, len(self.bi))
+        else:
+            self.bi = self.bj = np.zeros(0, dtype=np.int32)
+        self.X_ref = X.copy()
+        self.r_ref = r.copy()
+        self.rebuilds += 1
+
+    def slack(self, r: np.ndarray) -> float:
+        """How far two spheres may still move, together, before a pair missing from the lists
+        could overlap: the skin less twice the largest growth of the radii r since the build."""
+        return self.skin_length - 2.0 * max(float(np.max(r - self.r_ref)), 0.0)
+
+    def stale(self, X: np.ndarray, r: np.ndarray) -> bool:
+        """Whether the two spheres that moved farthest since the last build have used up the
+        slack (the lists must be rebuilt)."""
+        n = X.shape[1]
+        if n == 0:
+            return False
+        d = X - self.X_ref
+        moved = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        far = np.partition(moved, n - 2)[-2:] if n > 1 else moved
+        return float(far.sum()) >= self.slack(r)

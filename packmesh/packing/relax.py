@@ -1,0 +1,236 @@
+"""Relaxation between radius changes, and the two ways to jam: ``paper`` and ``fire``.
+
+``paper``
+    Li, Zhao & Liu's relaxation (eqs. 2-3): every internal sphere moves, all at once, to the
+    mean of the positions at which it would just touch each sphere it overlaps. Eq. 3 as
+    printed moves sphere i *towards* j; the intended move, used here, is
+    ``R_ij = R_j + (R_i - R_j) (r_i + r_j) / d_ij``. Between shrink steps it relaxes until the
+    largest overlap stops falling by more than ``stall_rate`` per iteration, then shrinks by
+    eq. 4 with ``beta``.
+``fire``
+    The relaxation move is a (preconditioned) gradient step of the harmonic overlap energy
+    ``E = 1/2 sum_ij max(0, r_i + r_j - d_ij)^2``. FIRE (Bitzek et al. 2006) minimises the same
+    energy with inertia and an adaptive time step, so far fewer iterations reach the relaxed
+    state. It shrinks by eq. 4 with the larger factor ``fire_beta`` once the forces have
+    settled, and bisects the radius once a step has overshot the jamming point.
+
+Both are strategies with one method, ``jam(system, run, r_min) -> (molr, shrink steps)``; both
+remove spheres trapped between facing walls and plugs (see :class:`OverlapSystem
+<packmesh.packing.system.OverlapSystem>`) on the way.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from .fire_loop import (
+    CHUNK_REBUILD,
+    CHUNK_RELAXED,
+    CHUNK_SETTLED,
+    ChunkLimits,
+    FireArrays,
+    FireConstants,
+    Lists,
+    fire_chunk,
+)
+from .run import Run
+from .system import OverlapSystem
+
+
+class Relaxation(Protocol):
+    def jam(self, system: OverlapSystem, run: Run, r_min: float) -> tuple[float, int]:
+        """Shrink to the jamming point; give up once the mean radius is below ``r_min``.
+        Returns (last molr, radius changes)."""
+
+
+def paper_relax(system: OverlapSystem, run: Run, max_iter: int, stall: float | None) -> float:
+    """Eqs. 2-3 (Jacobi): move each sphere to the mean of its just-touching positions.
+
+    Runs ``max_iter`` iterations, or with ``stall`` until molr falls by less than that
+    fraction in one iteration. Returns the last molr.
+    """
+    prev = math.inf
+    molr = 0.0
+    for _ in range(max_iter):
+        system.refresh()
+        f, count, molr, _ = system.forces()
+        if molr < run.p.molr_tol:
+            return molr
+        X = system.X
+        np.add(X, f / np.maximum(count, 1), out=X)
+        run.advance(system, 1, molr)
+        if run.exhausted or (stall is not None and molr > prev * (1.0 - stall)):
+            break
+        prev = molr
+    return molr
+
+
+class PaperJam:
+    """The paper's shrinking: relax until molr stalls, shrink by eq. 4, until molr < molr_tol."""
+
+    def __init__(self, system: OverlapSystem):
+        pass
+
+    def jam(self, system: OverlapSystem, run: Run, r_min: float) -> tuple[float, int]:
+        p = run.p
+        shrinks = 0
+        molr = math.inf
+        while not run.exhausted:
+            molr = paper_relax(system, run, p.max_relax_per_shrink, p.stall_rate)
+            if molr < p.molr_tol or system.r.mean() < r_min:
+                break
+            if run.remove(system, system.trapped(molr)):
+                continue
+            plugs = system.plugs(p.molr_tol)
+            if plugs is not None:
+                # the packing as a whole has unjammed; what holds molr open are plugs
+                if not run.remove(system, plugs):
+                    break
+                continue
+            system.state.scale_radii(1.0 - molr * p.beta)
+            shrinks += 1
+        return molr, shrinks
+
+
+# No single FIRE move is longer than this fraction of the radius (kept apart from the skin, so
+# that the skin only trades rebuilds against pairs).
+_FIRE_STEP_CAP = 0.075
+# Iterations per compiled FIRE call: the Python work between calls (escape test, wall guard,
+# progress) runs this often; the guard's period is a multiple of it.
+_FIRE_CHUNK = 10
+
+
+class FireJam:
+    """FIRE minimisation after every radius change, and the bracketing of the jamming radius.
+
+    The velocities are the per-sphere array ``v`` of the system's state; the time step, mixing
+    and count of positive steps persist across chunks until :meth:`reset`.
+    """
+
+    # DT_MAX is below the stability limit (about 0.5) of the harmonic contact network with
+    # unit stiffness and mass.
+    CONSTANTS = FireConstants(dt_max=0.45, n_min=5.0, f_inc=1.1, f_dec=0.5, alpha0=0.1, f_alpha=0.99)
+    DT_START = 0.1
+
+    def __init__(self, system: OverlapSystem):
+        system.state.register("v", np.zeros((3, system.n)))
+        self.state = np.zeros(3)  # dt, alpha, positive steps: fire_chunk's state
+        self.reset(system)
+
+    def reset(self, system: OverlapSystem) -> None:
+        system.state["v"][:] = 0.0
+        self.state[:] = (self.DT_START, self.CONSTANTS.alpha0, 0.0)
+
+    def relax(self, system: OverlapSystem, run: Run, max_iter: int) -> float:
+        """FIRE on the overlap energy until the largest force is small against the largest
+        overlap (or molr < molr_tol, or ``max_iter``). Returns the last molr.
+
+        The iterations run in :func:`~packmesh.packing.fire_loop.fire_chunk`, a chunk at a
+        time; between chunks the lists are rebuilt if needed and the centres outside the
+        container found (they are pushed back along the wall normals during the next chunk).
+        """
+        p = run.p
+        force_tol = p.fire_force_tol * 2.0 * float(system.r.mean())
+        left = max_iter
+        molr = 0.0
+        work = np.empty_like(system.X)
+        while left > 0:
+            # no staleness test here: the chunk measures the displacements itself and returns
+            # CHUNK_REBUILD before its first iteration if the lists are stale
+            lists = system.lists
+            arrays = FireArrays(system.X, system.r, system.state["v"], work, lists.X_ref, system.escaped())
+            limits = ChunkLimits(
+                steps=min(left, _FIRE_CHUNK - run.iterations % _FIRE_CHUNK), molr_tol=p.molr_tol,
+                force_tol=force_tol, cap=_FIRE_STEP_CAP * lists.rmax, reach=lists.slack(system.r),
+            )
+            code, done, molr = fire_chunk(
+                arrays, Lists(lists.i, lists.j, lists.bi, lists.bj), system.walls, self.state, self.CONSTANTS, limits
+            )
+            left -= done
+            if done:
+                run.advance(system, done, molr)
+            if code in (CHUNK_RELAXED, CHUNK_SETTLED) or run.exhausted:
+                return molr
+            if code == CHUNK_REBUILD:
+                system.refresh(due=True)
+        return molr
+
+    def jam(self, system: OverlapSystem, run: Run, r_min: float) -> tuple[float, int]:
+        """Shrink towards the jamming point, minimising with FIRE after every radius change.
+
+        From above, eq. 4 with ``fire_beta``. Once a shrink step has overshot (the minimum has
+        molr < molr_tol, or overlaps that large only in plugs), the jamming radius is
+        bracketed and bisected (in log; a quarter of the way up from the lower end while the
+        upper end is a relaxation that ran into the cap) until the bracket is narrower than
+        ``fire_bracket``, so the accepted state (the lower end) sits within the contact
+        tolerance of jamming. Plugs left there lose their most loaded sphere, round by round,
+        until the overlaps are below molr_tol.
+        """
+        p = run.p
+        bracket = _Bracket(p.fire_bracket)
+        steps = 0
+        self.reset(system)
+        while True:
+            start = run.iterations
+            molr = self.relax(system, run, p.max_relax_per_shrink)
+            capped = run.iterations - start >= p.max_relax_per_shrink
+            if run.exhausted or system.r.mean() < r_min:
+                return molr, steps
+            if molr >= p.molr_tol and run.remove(system, system.trapped(molr)):
+                self.reset(system)
+                continue
+            plugs = system.plugs(p.molr_tol) if molr >= p.molr_tol else None
+            if molr >= p.molr_tol and plugs is None:
+                new = bracket.jammed(capped, 1.0 - p.fire_beta * molr)
+            else:
+                # unjammed, or jammed only in plugs: the packing as a whole is below jamming
+                new = bracket.unjammed()
+                if new is None:
+                    if molr < p.molr_tol or not run.remove(system, plugs):
+                        return molr, steps
+                    self.reset(system)
+                    continue
+            system.state.scale_radii(new / bracket.scale)
+            bracket.scale = new
+            steps += 1
+            self.reset(system)
+
+
+class _Bracket:
+    """The radius scale and the bracket [lo, hi] of the jamming scale."""
+
+    def __init__(self, width: float):
+        self.width = width
+        self.scale = 1.0
+        self.lo: float | None = None
+        self.hi: float | None = None
+        self.hi_capped = False
+
+    def jammed(self, capped: bool, shrink: float) -> float:
+        """The next scale after a jammed state at the current one (eq. 4's ``shrink`` factor
+        while there is no lower end)."""
+        self.hi, self.hi_capped = self.scale, capped
+        if self.lo is not None and self.hi / self.lo - 1.0 < self.width:
+            # the bracket closed on a jammed state: the configuration has moved on from the
+            # one that was unjammed at lo, so bracket again from above
+            self.lo = None
+        return self.scale * shrink if self.lo is None else math.sqrt(self.lo * self.hi)
+
+    def unjammed(self) -> float | None:
+        """The next scale after an unjammed state at the current one, or None once the
+        bracket is closed (the current state is accepted)."""
+        lo = self.lo = self.scale
+        hi = self.hi
+        if hi is None or hi / lo - 1.0 < self.width:
+            return None
+        # an upper end whose relaxation ran into the cap (the first one, at the pre-expansion's
+        # pressure, always does) was still far from settled, and jamming is much nearer the
+        # lower end: a quarter of the bracket (in log) instead of half avoids the long
+        # relaxation of a state compressed a whole percent
+        return lo * (hi / lo) ** 0.25 if self.hi_capped else math.sqrt(lo * hi)
+
+
+STRATEGIES: dict[str, type] = {"fire": FireJam, "paper": PaperJam}
