@@ -126,6 +126,78 @@ def check_memory(n: int, n_boundary: int, where: str) -> None:
         )
 
 
+def seed_points(
+    container: Container, n: int, rng: np.random.Generator, walls: BoundarySpheres, radius: float
+) -> np.ndarray:
+    """(n, 3) start points in the part of the container not covered by the boundary spheres
+    (the paper's hatched region), in cell order.
+
+    A start inside the boundary layer, e.g. in the pocket of a convex corner, is held there by
+    the boundary spheres around it and never frees itself. The cell order (cells of two
+    ``radius``) puts neighbours in space near each other in memory, so the engine's pair loops
+    stay in cache.
+    """
+    x0 = container.sample(n, rng, exclude=lambda p: metrics.covered(p, walls.points, walls.radius))
+    return x0[cell_order(np.ascontiguousarray(x0.T), 2.0 * radius)]
+
+
+class _Clock:
+    """Seconds per phase of a job: :meth:`lap` closes the phase ``name`` (none for "")."""
+
+    def __init__(self) -> None:
+        self.start = self.t = time.perf_counter()
+        self.seconds: dict[str, float] = {}
+
+    def lap(self, name: str, given: dict[str, float] | None = None) -> None:
+        now = time.perf_counter()
+        if name:
+            self.seconds[name] = round(now - self.t, 4)
+        self.seconds.update(given or {})
+        self.t = now
+
+
+# EngineResult fields that the report carries as they are
+_ENGINE_ENTRIES = ("iterations", "phase_iterations", "shrink_steps", "wall_returns", "neighbour_rebuilds")
+
+
+def envelope(container: Container, walls: BoundarySpheres, n: int, radius: float) -> tuple[metrics.Lattice, float]:
+    """The sample lattice of the container and the volume not covered by the boundary spheres
+    (of ``radius``; the region the n internal spheres fill); GeometryError if they cover it
+    all."""
+    lattice = metrics.Lattice.inside(container, sample_count(n, len(walls)))
+    v_env = metrics.envelope_volume(lattice, walls.points, walls.radius)
+    if v_env < 1e-4 * container.volume:
+        raise GeometryError(
+            f"{container.source}: the boundary spheres (radius {radius:.3g}) fill the whole container, which is "
+            "thinner than two of them; use a larger n"
+        )
+    return lattice, v_env
+
+
+def _measure(
+    container: Container, walls: BoundarySpheres, lattice: metrics.Lattice, v_env: float,
+    x: np.ndarray, r: np.ndarray, contact_tol: float,
+) -> tuple[np.ndarray, dict]:
+    """The (n,) coordination of the packing (x (n, 3), r (n,)) and its report entries: volumes,
+    densities, coordination, rattlers, largest overlap."""
+    pairs, bpairs = metrics.contacts(x, r, walls.points, walls.radius, contact_tol)
+    z = metrics.coordination_numbers(len(x), pairs, bpairs)
+    solid = metrics.sphere_volume(r)
+    bulk, bulk_volume = metrics.bulk_density(lattice, x, r, walls.points)
+    return z, {
+        "container_volume": container.volume,
+        "volume_method": container.volume_method,
+        "envelope_volume": v_env,
+        "packing_density": solid / v_env,
+        "packing_density_container": solid / container.volume,
+        "packing_density_bulk": bulk,
+        "bulk_volume": bulk_volume,
+        "mean_coordination": float(z.mean()),
+        "rattler_fraction": float(np.mean(z < 4)),
+        "max_overlap_rate": metrics.max_overlap_rate(x, r, walls.points, walls.radius),
+    }
+
+
 def resolve_count(container: Container, n: int | None, radius: float | None, phi: float) -> tuple[int, float]:
     """The sphere count and eq. 5 radius from either ``n`` or a target ``radius``."""
     if (n is None) == (radius is None):
@@ -161,19 +233,12 @@ def pack(
     ``params.method`` when given (the default method is ``PackingParameters``'s, "fire").
     ``progress(phase, iteration, molr, density)`` is called now and then during long phases.
     """
-    t_start = time.perf_counter()
-    seconds: dict[str, float] = {}
-
-    def lap(name: str, t0: float) -> float:
-        now = time.perf_counter()
-        seconds[name] = round(now - t0, 4)
-        return now
-
+    clock = _Clock()
     params = params or PackingParameters()
     if method is not None:
         params = replace(params, method=method)
     boundary_mod.target_spacing(1.0, overlap)  # validates the overlap rate before any work
-    t = time.perf_counter()
+    clock.lap("")
     container = (
         geometry_source
         if isinstance(geometry_source, Container)
@@ -182,69 +247,39 @@ def pack(
     where = str(container.source)
     n, r_est = resolve_count(container, n, radius, params.phi_estimate)
     check_memory(n, boundary_mod.estimate_count(container, r_est, overlap), where)
-    t = lap("geometry", t)
+    clock.lap("geometry")
     if progress:
         progress("surface mesh", 0, math.nan, math.nan)
     rng = np.random.default_rng(seed)
     walls = boundary_mod.make_boundary(container, r_est, overlap, rng)
-    t = lap("surface_mesh", t)
-    lattice = metrics.Lattice.inside(container, sample_count(n, len(walls)))
-    v_env = metrics.envelope_volume(lattice, walls.points, walls.radius)
-    if v_env < 1e-4 * container.volume:
-        raise GeometryError(
-            f"{where}: the boundary spheres (radius {r_est:.3g}) fill the whole container, which is "
-            "thinner than two of them; use a larger n"
-        )
-    # seeds only in the part not covered by the boundary spheres (the paper's hatched region): a
-    # start inside the boundary layer, e.g. in the pocket of a convex corner, is held there by
-    # the boundary spheres around it and never frees itself
-    x0 = container.sample(n, rng, exclude=lambda p: metrics.covered(p, walls.points, walls.radius))
-    # neighbours in space near each other in memory: the engine's pair loops stay in cache
-    x0 = x0[cell_order(np.ascontiguousarray(x0.T), 2.0 * r_est)]
-    t = lap("seeding", t)
+    clock.lap("surface_mesh")
+    lattice, v_env = envelope(container, walls, n, r_est)
+    x0 = seed_points(container, n, rng, walls, r_est)
+    clock.lap("seeding")
     result = relax_and_shrink(
         x0, walls.points, walls.radius, r_est, v_env, params, progress, container.contains, walls.normal
     )
-    seconds.update({k: round(v, 4) for k, v in result.phase_seconds.items()})
-    t = time.perf_counter()
+    clock.lap("", {k: round(v, 4) for k, v in result.phase_seconds.items()})
 
     x, r = result.positions, result.radius
-    n_requested, n = n, len(x)
-    pairs, bpairs = metrics.contacts(x, r, walls.points, walls.radius, params.contact_tol)
-    z = metrics.coordination_numbers(n, pairs, bpairs)
-    solid = metrics.sphere_volume(r)
-    bulk, bulk_volume = metrics.bulk_density(lattice, x, r, walls.points)
-    n_outside = int(np.count_nonzero(~container.contains(x)))
-    lap("metrics", t)
+    z, measured = _measure(container, walls, lattice, v_env, x, r, params.contact_tol)
+    clock.lap("metrics")
     report = {
         "geometry": where,
-        "n_internal": n,
-        "n_requested": n_requested,
+        "n_internal": len(x),
+        "n_requested": n,
         "n_removed": int(len(result.removed)),
         "n_boundary": len(walls),
         "radius": float(np.mean(r)),
         "boundary_radius": r_est,
-        "container_volume": container.volume,
-        "volume_method": container.volume_method,
-        "envelope_volume": v_env,
-        "packing_density": solid / v_env,
-        "packing_density_container": solid / container.volume,
-        "packing_density_bulk": bulk,
-        "bulk_volume": bulk_volume,
-        "mean_coordination": float(z.mean()),
-        "rattler_fraction": float(np.mean(z < 4)),
-        "max_overlap_rate": metrics.max_overlap_rate(x, r, walls.points, walls.radius),
+        **measured,
         "boundary_overlap_rate": boundary_mod.overlap_statistics(walls.points, walls.radius),
         "boundary_mesh_size": walls.mesh_size,
-        "n_outside": n_outside,
-        "iterations": result.iterations,
-        "phase_iterations": result.phase_iterations,
-        "shrink_steps": result.shrink_steps,
-        "wall_returns": result.wall_returns,
-        "neighbour_rebuilds": result.neighbour_rebuilds,
+        "n_outside": int(np.count_nonzero(~container.contains(x))),
+        **{k: getattr(result, k) for k in _ENGINE_ENTRIES},
         "converged": bool(result.converged),
-        "seconds": round(time.perf_counter() - t_start, 3),
-        "phase_seconds": seconds,
+        "seconds": round(time.perf_counter() - clock.start, 3),
+        "phase_seconds": clock.seconds,
         "seed": seed,
         "method": params.method,
         "overlap": overlap,

@@ -67,12 +67,8 @@ def wall_distance(points: np.ndarray, boundary_points: np.ndarray, upper: float 
 
 
 def bulk_density(
-    lattice: Lattice,
-    centres: np.ndarray,
-    radius: np.ndarray,
-    boundary_points: np.ndarray,
-    diameters: float = 3.0,
-    min_samples: int = 2000,
+    lattice: Lattice, centres: np.ndarray, radius: np.ndarray, boundary_points: np.ndarray,
+    diameters: float = 3.0, min_samples: int = 2000,
 ) -> tuple[float | None, float]:
     """Solid fraction of the region more than ``diameters`` mean diameters from every wall.
 
@@ -181,6 +177,7 @@ def wall_density_profile(
     centres: np.ndarray,
     radius: np.ndarray,
     boundary_points: np.ndarray,
+    *,
     bin_width: float = 0.1,
     max_distance: float = 6.0,
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -58,6 +58,38 @@ def wall_push(F: np.ndarray, a: int, d0: float, d1: float, d2: float, rs: float,
 
 
 @nb.njit(**JIT)
+def escaped_push(
+    X: np.ndarray, r: np.ndarray, walls: Walls, a: int, b: int, escaped: np.ndarray, F: np.ndarray
+) -> tuple[float, float, float, float, float]:
+    """The internal-boundary pair (a, b): offset (d0, d1, d2) from b to a, radius sum rs, and
+    the one-sided push depth (0 unless a is escaped and behind b's tangent plane; the push is
+    then added to F)."""
+    d0 = X[0, a] - walls.B[0, b]
+    d1 = X[1, a] - walls.B[1, b]
+    d2 = X[2, a] - walls.B[2, b]
+    rs = r[a] + walls.rb[b]
+    ov = wall_push(F, a, d0, d1, d2, rs, walls.NB, b) if walls.NB.shape[1] > 0 and escaped[a] else 0.0
+    return d0, d1, d2, rs, ov
+
+
+@nb.njit(**JIT)
+def offset(X: np.ndarray, a: int, b: int) -> tuple[float, float, float]:
+    """The offset X[:, a] - X[:, b] of two internal centres."""
+    return X[0, a] - X[0, b], X[1, a] - X[1, b], X[2, a] - X[2, b]
+
+
+@nb.njit(**JIT)
+def add_pair(F: np.ndarray, a: int, b: int, w: float, d0: float, d1: float, d2: float) -> None:
+    """Add w (d0, d1, d2) to F[:, a] and subtract it from F[:, b]."""
+    F[0, a] += w * d0
+    F[1, a] += w * d1
+    F[2, a] += w * d2
+    F[0, b] -= w * d0
+    F[1, b] -= w * d1
+    F[2, b] -= w * d2
+
+
+@nb.njit(**JIT)
 def internal_forces(
     X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray, count: np.ndarray
 ) -> tuple[float, float]:
@@ -65,26 +97,17 @@ def internal_forces(
     count (n,). Returns (largest overlap rate, sum of squared overlaps)."""
     molr = 0.0
     e2 = 0.0
-    x0, x1, x2 = X[0], X[1], X[2]
-    f0, f1, f2 = F[0], F[1], F[2]
     for p in range(i.shape[0]):
         a = i[p]
         b = j[p]
-        d0 = x0[a] - x0[b]
-        d1 = x1[a] - x1[b]
-        d2 = x2[a] - x2[b]
+        d0, d1, d2 = offset(X, a, b)
         dd = d0 * d0 + d1 * d1 + d2 * d2
         rs = r[a] + r[b]
         if dd < rs * rs:
             dist = np.sqrt(dd)
             ov = rs - dist
             w = ov / max(dist, 1e-300)
-            f0[a] += w * d0
-            f1[a] += w * d1
-            f2[a] += w * d2
-            f0[b] -= w * d0
-            f1[b] -= w * d1
-            f2[b] -= w * d2
+            add_pair(F, a, b, w, d0, d1, d2)
             count[a] += 1
             count[b] += 1
             molr = max(molr, ov / rs)
@@ -119,24 +142,16 @@ def boundary_forces(
     A pair overlaps as two spheres do, except that a sphere flagged ``escaped`` gets the
     one-sided push (:func:`wall_push`) from each boundary sphere it is behind.
     """
-    B, rb, NB = walls.B, walls.rb, walls.NB
     molr = 0.0
     e2 = 0.0
-    one_sided = NB.shape[1] > 0
     for p in range(i.shape[0]):
         a = i[p]
-        b = j[p]
-        d0 = X[0, a] - B[0, b]
-        d1 = X[1, a] - B[1, b]
-        d2 = X[2, a] - B[2, b]
-        rs = r[a] + rb[b]
-        if one_sided and escaped[a]:
-            ov = wall_push(F, a, d0, d1, d2, rs, NB, b)
-            if ov > 0.0:
-                count[a] += 1
-                molr = max(molr, ov / rs)
-                e2 += ov * ov
-                continue
+        d0, d1, d2, rs, ov = escaped_push(X, r, walls, a, j[p], escaped, F)
+        if ov > 0.0:
+            count[a] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+            continue
         dd = d0 * d0 + d1 * d1 + d2 * d2
         if dd < rs * rs:
             dist = np.sqrt(dd)
@@ -159,22 +174,13 @@ def internal_pull(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F:
     Branch-free: a pair that does not overlap adds a zero force, which is cheaper than the
     mispredicted branch around it (about half the pairs of a Verlet list overlap)."""
     wmax = 0.0
-    x0, x1, x2 = X[0], X[1], X[2]
-    f0, f1, f2 = F[0], F[1], F[2]
     for p in range(i.shape[0]):
         a = i[p]
         b = j[p]
-        d0 = x0[a] - x0[b]
-        d1 = x1[a] - x1[b]
-        d2 = x2[a] - x2[b]
+        d0, d1, d2 = offset(X, a, b)
         dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
         w = max((r[a] + r[b]) / np.sqrt(dd) - 1.0, 0.0)
-        f0[a] += w * d0
-        f1[a] += w * d1
-        f2[a] += w * d2
-        f0[b] -= w * d0
-        f1[b] -= w * d1
-        f2[b] -= w * d2
+        add_pair(F, a, b, w, d0, d1, d2)
         wmax = max(wmax, w)
     return wmax
 
@@ -185,26 +191,18 @@ def boundary_pull(
 ) -> tuple[float, float]:
     """:func:`boundary_forces` without contact counts, branch-free for spheres that are not
     escaped. Returns (largest w of ordinary pairs, largest overlap rate of escaped pushes)."""
-    B, rb, NB = walls.B, walls.rb, walls.NB
     wmax = 0.0
     molr_out = 0.0
-    one_sided = NB.shape[1] > 0
     for p in range(i.shape[0]):
         a = i[p]
-        b = j[p]
-        d0 = X[0, a] - B[0, b]
-        d1 = X[1, a] - B[1, b]
-        d2 = X[2, a] - B[2, b]
-        rs = r[a] + rb[b]
-        if one_sided and escaped[a]:
-            ov = wall_push(F, a, d0, d1, d2, rs, NB, b)
-            if ov > 0.0:
-                molr_out = max(molr_out, ov / rs)
-                continue
-        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
-        w = max(rs / np.sqrt(dd) - 1.0, 0.0)
-        F[0, a] += w * d0
-        F[1, a] += w * d1
-        F[2, a] += w * d2
-        wmax = max(wmax, w)
+        d0, d1, d2, rs, ov = escaped_push(X, r, walls, a, j[p], escaped, F)
+        if ov <= 0.0:
+            dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+            w = max(rs / np.sqrt(dd) - 1.0, 0.0)
+            F[0, a] += w * d0
+            F[1, a] += w * d1
+            F[2, a] += w * d2
+            wmax = max(wmax, w)
+        else:
+            molr_out = max(molr_out, ov / rs)
     return wmax, molr_out
