@@ -245,3 +245,17 @@ def test_method_given_in_the_parameters_runs(geometries):
     assert np.array_equal(a.centres, b.centres) and a.report["iterations"] == b.report["iterations"]
     c = packmesh.pack(geometries / "cube.geo", 100, seed=5, method="fire", params=params)
     assert c.report["method"] == "fire" and c.report["iterations"] != a.report["iterations"]
+
+
+def test_container_sample_is_inside_and_honours_exclude(geometries):
+    cube = packmesh.load_geometry(geometries / "cube.geo")
+
+    def left(p):
+        return p[:, 0] < 0.5
+
+    p = cube.sample(3000, np.random.default_rng(4), exclude=left)
+    assert p.shape == (3000, 3) and inside_cube(p).all() and not left(p).any()
+    assert np.array_equal(p, cube.sample(3000, np.random.default_rng(4), exclude=left))
+    # uniform: each octant of the kept half holds about a quarter of the points
+    octant = (p[:, 1] < 0.5).astype(int) + 2 * (p[:, 2] < 0.5)
+    assert np.all(np.abs(np.bincount(octant, minlength=4) / 3000 - 0.25) < 0.03)

@@ -1,8 +1,17 @@
 """The fused FIRE loop (Bitzek et al. 2006) on the overlap energy, compiled.
 
 A chunk of iterations runs in one call (:func:`fire_chunk`); the Python work between chunks
-(neighbour list rebuilds, the escape test, the wall guard, progress) runs once per chunk. The
-inputs are named tuples, so that a field is read by name and a reordering cannot go unnoticed.
+(neighbour list rebuilds when the loop reports them stale, the escape test, the wall guard,
+progress and history) runs once per chunk. Per iteration the loop makes one branch-free pass over
+each Verlet list (a pair that does not overlap adds a zero force, cheaper than the mispredicted
+branch around it) and two passes over the spheres: the FIRE sums (power, |V|^2, |F|^2, largest
+force), then the velocity update and the move together, which also measure how far the spheres
+are from where the lists were built; a step whose largest move exceeds the cap is taken back by
+a third pass. At a million spheres the arrays are far larger than the caches and each pass over
+the spheres costs about as much as a tenth of the pairs.
+
+The inputs are named tuples, so that a field is read by name and a reordering cannot go
+unnoticed; numba resolves the field access at compile time.
 """
 
 from __future__ import annotations
@@ -73,7 +82,7 @@ class ChunkLimits(NamedTuple):
 CHUNK_DONE, CHUNK_RELAXED, CHUNK_SETTLED, CHUNK_REBUILD = 0, 1, 2, 3
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def _farther(X: np.ndarray, X_ref: np.ndarray, a: int, far1: float, far2: float) -> tuple[float, float]:
     """The two largest squared distances from X_ref, (far1, far2), updated with sphere a's."""
     e0 = X[0, a] - X_ref[0, a]
@@ -110,10 +119,7 @@ def fire_chunk(
     molr = 0.0
     done = 0
     code = CHUNK_DONE
-    # Two passes over the spheres per iteration besides the pair loops: sums (power, |V|^2,
-    # |F|^2, largest force), then the velocity update and move (which also measures the
-    # distance from X_ref and clears F for the next forces): at a million spheres the arrays
-    # are far larger than the caches and each pass costs about as much as a tenth of the pairs.
+    # the move pass also clears F for the next forces
     far1 = 0.0  # the two largest squared distances from X_ref
     far2 = 0.0
     for a in range(n):

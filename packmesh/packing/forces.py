@@ -35,14 +35,14 @@ class Walls(NamedTuple):
     NB: np.ndarray
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def behind(d0: float, d1: float, d2: float, NB: np.ndarray, b: int) -> float:
     """How far the offset (d0, d1, d2) from boundary sphere b lies beyond its tangent plane
     (positive: behind the wall)."""
     return d0 * NB[0, b] + d1 * NB[1, b] + d2 * NB[2, b]
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def wall_push(F: np.ndarray, a: int, d0: float, d1: float, d2: float, rs: float, NB: np.ndarray, b: int) -> float:
     """The one-sided wall: if the centre of sphere a, at offset (d0, d1, d2) from boundary
     sphere b, is behind b's tangent plane, add to F[:, a] the push along b's inward normal by
@@ -57,28 +57,30 @@ def wall_push(F: np.ndarray, a: int, d0: float, d1: float, d2: float, rs: float,
     return ov
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def escaped_push(
     X: np.ndarray, r: np.ndarray, walls: Walls, a: int, b: int, escaped: np.ndarray, F: np.ndarray
 ) -> tuple[float, float, float, float, float]:
     """The internal-boundary pair (a, b): offset (d0, d1, d2) from b to a, radius sum rs, and
-    the one-sided push depth (0 unless a is escaped and behind b's tangent plane; the push is
-    then added to F)."""
+    the one-sided push depth (0 unless the wall is one-sided, a is escaped and behind b's
+    tangent plane; the push is then added to F)."""
     d0 = X[0, a] - walls.B[0, b]
     d1 = X[1, a] - walls.B[1, b]
     d2 = X[2, a] - walls.B[2, b]
     rs = r[a] + walls.rb[b]
-    ov = wall_push(F, a, d0, d1, d2, rs, walls.NB, b) if walls.NB.shape[1] > 0 and escaped[a] else 0.0
+    ov = 0.0
+    if walls.NB.shape[1] > 0 and escaped[a]:
+        ov = wall_push(F, a, d0, d1, d2, rs, walls.NB, b)
     return d0, d1, d2, rs, ov
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def offset(X: np.ndarray, a: int, b: int) -> tuple[float, float, float]:
     """The offset X[:, a] - X[:, b] of two internal centres."""
     return X[0, a] - X[0, b], X[1, a] - X[1, b], X[2, a] - X[2, b]
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def add_pair(F: np.ndarray, a: int, b: int, w: float, d0: float, d1: float, d2: float) -> None:
     """Add w (d0, d1, d2) to F[:, a] and subtract it from F[:, b]."""
     F[0, a] += w * d0
@@ -191,8 +193,7 @@ def boundary_pull(
 ) -> tuple[float, float]:
     """:func:`boundary_forces` without contact counts, branch-free for spheres that are not
     escaped. Returns (largest w of ordinary pairs, largest overlap rate of escaped pushes)."""
-    wmax = 0.0
-    molr_out = 0.0
+    wmax = molr_out = 0.0
     for p in range(i.shape[0]):
         a = i[p]
         d0, d1, d2, rs, ov = escaped_push(X, r, walls, a, j[p], escaped, F)

@@ -53,7 +53,7 @@ def _sort_cells(c: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return order, start
 
 
-@nb.njit(**JIT)
+@nb.njit(inline="always", **JIT)
 def _dist2(p0: float, p1: float, p2: float, Qs: np.ndarray, t: int) -> float:
     """Squared distance from (p0, p1, p2) to the grid point Qs[:, t]."""
     e0 = p0 - Qs[0, t]
@@ -62,20 +62,20 @@ def _dist2(p0: float, p1: float, p2: float, Qs: np.ndarray, t: int) -> float:
     return e0 * e0 + e1 * e1 + e2 * e2
 
 
-@nb.njit(**JIT)
-def _column(cell: np.ndarray, a: int, ox: int, oy: int, cell_start: np.ndarray, dims: np.ndarray) -> tuple[int, int]:
+@nb.njit(inline="always", **JIT)
+def _column(cell: np.ndarray, a: int, ox: int, oy: int, cell_start: np.ndarray, d1: int, d2: int) -> tuple[int, int]:
     """The range, in cell order, of the three cells along z of the column at offset (ox, oy)
-    from point a's cell."""
-    base = ((cell[0, a] + ox) * dims[1] + (cell[1, a] + oy)) * dims[2] + cell[2, a]
+    from point a's cell (d1, d2: the grid's cells along y and z)."""
+    base = ((cell[0, a] + ox) * d1 + (cell[1, a] + oy)) * d2 + cell[2, a]
     return cell_start[base - 1], cell_start[base + 2]
 
 
-@nb.njit(**JIT)
-def _write_pair(out_i: np.ndarray, out_j: np.ndarray, found: int, a: int, b: int, near: bool) -> int:
-    """Branch-free list filling: every candidate (a, b) is written (to the last slot, scratch,
+@nb.njit(inline="always", **JIT)
+def _write_pair(out_i: np.ndarray, out_j: np.ndarray, found: int, last: int, a: int, b: int, near: bool) -> int:
+    """Branch-free list filling: every candidate (a, b) is written (to slot ``last``, scratch,
     once the lists are full) and kept by advancing ``found`` when ``near`` (about half the
     candidates are in range, so a branch on it would be mispredicted often)."""
-    slot = min(found, out_i.shape[0] - 1)
+    slot = min(found, last)
     out_i[slot] = a
     out_j[slot] = b
     return found + near
@@ -89,14 +89,16 @@ def _grid_pairs(
     """The pair loop of :meth:`CellGrid.pairs` between other points P and the grid: Qs is the
     grid's points in cell order, so the candidates of a cell range are read contiguously.
     Writes pairs while they fit in out_i / out_j and returns how many there are in all."""
+    last = out_i.shape[0] - 1
+    d1, d2 = dims[1], dims[2]
     found = 0
     for a in range(P.shape[1]):
         pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
         for ox in range(-1, 2):
             for oy in range(-1, 2):
-                lo, hi = _column(cell, a, ox, oy, cell_start, dims)
+                lo, hi = _column(cell, a, ox, oy, cell_start, d1, d2)
                 for t in range(lo, hi):
-                    found = _write_pair(out_i, out_j, found, a, order[t], _dist2(pa0, pa1, pa2, Qs, t) < cutoff2)
+                    found = _write_pair(out_i, out_j, found, last, a, order[t], _dist2(pa0, pa1, pa2, Qs, t) < cutoff2)
     return found
 
 
@@ -110,6 +112,7 @@ def _self_pairs(
     it, so that both ends of every candidate are read from the sorted copy Qs. Writes
     original indices (order[.]); branch-free like :func:`_grid_pairs`."""
     d1, d2 = dims[1], dims[2]
+    last = out_i.shape[0] - 1
     found = 0
     for c in range(dims[0] * d1 * d2):
         for a in range(cell_start[c], cell_start[c + 1]):
@@ -122,7 +125,7 @@ def _self_pairs(
                 base = c + (ox * d1 + oy) * d2
                 first = a + 1 if col == 0 else cell_start[base - 1]
                 for t in range(first, cell_start[base + 2]):
-                    found = _write_pair(out_i, out_j, found, ia, order[t], _dist2(pa0, pa1, pa2, Qs, t) < cutoff2)
+                    found = _write_pair(out_i, out_j, found, last, ia, order[t], _dist2(pa0, pa1, pa2, Qs, t) < cutoff2)
     return found
 
 
@@ -232,17 +235,18 @@ def _covered(
 ) -> None:
     """out[a] = whether P[:, a] lies inside some sphere (Qs[:, t], sqrt(rs2[t])) of the grid;
     the search of a point stops at its first covering sphere."""
+    d1, d2 = dims[1], dims[2]
     for a in range(P.shape[1]):
         pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
         hit = False
-        c = 0
-        while c < 9 and not hit:  # the 9 columns, (ox, oy) = (c // 3 - 1, c % 3 - 1)
-            lo, hi = _column(cell, a, c // 3 - 1, c % 3 - 1, cell_start, dims)
-            t = lo
-            while t < hi and not hit:
-                hit = _dist2(pa0, pa1, pa2, Qs, t) < rs2[t]
-                t += 1
-            c += 1
+        for c in range(9):  # the 9 columns, (ox, oy) = (c // 3 - 1, c % 3 - 1)
+            lo, hi = _column(cell, a, c // 3 - 1, c % 3 - 1, cell_start, d1, d2)
+            for t in range(lo, hi):
+                if _dist2(pa0, pa1, pa2, Qs, t) < rs2[t]:
+                    hit = True
+                    break
+            if hit:
+                break
         out[a] = hit
 
 
