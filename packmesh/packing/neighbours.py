@@ -125,7 +125,13 @@ def _self_pairs(
                 base = c + (ox * d1 + oy) * d2
                 first = a + 1 if col == 0 else cell_start[base - 1]
                 for t in range(first, cell_start[base + 2]):
-                    found = _write_pair(out_i, out_j, found, last, ia, order[t], _dist2(pa0, pa1, pa2, Qs, t) < cutoff2)
+                    e0 = pa0 - Qs[0, t]
+                    e1 = pa1 - Qs[1, t]
+                    e2 = pa2 - Qs[2, t]
+                    slot = min(found, last)
+                    out_i[slot] = ia
+                    out_j[slot] = order[t]
+                    found += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
     return found
 
 
@@ -239,11 +245,17 @@ def _covered(
     for a in range(P.shape[1]):
         pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
         hit = False
-        for c in range(9):  # the 9 columns, (ox, oy) = (c // 3 - 1, c % 3 - 1)
-            lo, hi = _column(cell, a, c // 3 - 1, c % 3 - 1, cell_start, d1, d2)
-            for t in range(lo, hi):
-                if _dist2(pa0, pa1, pa2, Qs, t) < rs2[t]:
-                    hit = True
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                base = ((cell[0, a] + ox) * d1 + (cell[1, a] + oy)) * d2 + cell[2, a]
+                for t in range(cell_start[base - 1], cell_start[base + 2]):
+                    e0 = pa0 - Qs[0, t]
+                    e1 = pa1 - Qs[1, t]
+                    e2 = pa2 - Qs[2, t]
+                    if e0 * e0 + e1 * e1 + e2 * e2 < rs2[t]:
+                        hit = True
+                        break
+                if hit:
                     break
             if hit:
                 break
