@@ -18,7 +18,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, pipeline, quality, tetra, worker
+from . import __version__, boundary_nodes, export, geometry, metrics, pipeline, tetra, worker
 from .errors import OutputError, PackmeshError
 from .packing import METHODS, PackingParameters
 
@@ -43,11 +43,15 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _positive_float(text: str) -> float:
+def _float(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+
+
+def _positive_float(text: str) -> float:
+    value = _float(text)
     if not value > 0 or not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
@@ -64,10 +68,7 @@ def _seed(text: str) -> int:
 
 
 def _rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    value = _float(text)
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"must be strictly between 0 and 1, got {text}")
     return value
@@ -183,7 +184,8 @@ def _write_tetra(source, output: str, report_path: str | None, gmsh_timeout: flo
 
 
 def _cmd_tetra(args: argparse.Namespace) -> int:
-    _check_outputs([(args.output, "mesh", tetra.MESH_SUFFIXES), (args.report, "report", (".json",))], [args.packing])
+    _check_outputs([(args.output, "mesh", export.suffixes("mesh")), (args.report, "report", (".json",))],
+                   [args.packing])
     _write_tetra(args.packing, args.output, args.report, args.gmsh_timeout)
     return 0
 
@@ -212,7 +214,7 @@ def _summary(report: dict) -> str:
 
 
 def _cmd_pack(args: argparse.Namespace) -> int:
-    _check_outputs([(args.output, "output", export.suffixes()), (args.tet, "mesh", tetra.MESH_SUFFIXES),
+    _check_outputs([(args.output, "output", export.suffixes()), (args.tet, "mesh", export.suffixes("mesh")),
                     (args.report, "report", (".json",))], [args.geometry])
     _warn_trust(args)
     progress = None if args.quiet else Progress(sys.stderr)
@@ -237,7 +239,7 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     if args.output and args.boundary_spacing == "interior":
         cloud = result.cloud()
         cloud.update(result.container_arrays())
-        thinned, info = quality.thin_cloud(cloud, result.container, seed=args.seed)
+        thinned, info = boundary_nodes.thin_cloud(cloud, result.container, seed=args.seed)
         if not args.output.lower().endswith(".npz"):
             thinned = {k: thinned[k] for k in export.FIELDS}
         export.write(args.output, thinned)
@@ -371,8 +373,8 @@ def _quality_table(rep: dict) -> str:
 
 def _cmd_quality(args: argparse.Namespace) -> int:
     _check_outputs([(args.report, "report", (".json",))], [args.packing])
-    cloud, container = quality.load_packing(args.packing)
-    rep = quality.quality_report(cloud, container, coverage_samples=args.samples, seed=args.seed)
+    cloud, container = metrics.load_packing(args.packing)
+    rep = metrics.quality_report(cloud, container, coverage_samples=args.samples, seed=args.seed)
     if args.report:
         export.write_json(args.report, rep)
     print(_quality_table(rep))

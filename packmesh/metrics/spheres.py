@@ -1,4 +1,4 @@
-"""Numbers that describe a packing: densities, contacts, coordination, overlaps.
+"""Numbers that describe a sphere packing: densities, contacts, coordination, overlaps, structure.
 
 Volumes of regions that have no closed form (the inside of the boundary spheres' inner
 envelope, the bulk region far from the walls) are measured on a regular lattice of sample
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import kernels
-from .geometry import Container
+from ..geometry import Container
+from ..packing.neighbours import CellGrid
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: 
     if len(centres) == 0 or len(points) == 0:
         return out
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(centres),))
-    grid = kernels.CellGrid(np.ascontiguousarray(np.asarray(centres, dtype=np.float64).T), float(radius.max()))
+    grid = CellGrid(np.ascontiguousarray(np.asarray(centres, dtype=np.float64).T), float(radius.max()))
     for lo in range(0, len(points), chunk):
         out[lo : lo + chunk] = grid.covers(np.ascontiguousarray(points[lo : lo + chunk].T, dtype=np.float64), radius)
     return out
@@ -67,12 +67,8 @@ def wall_distance(points: np.ndarray, boundary_points: np.ndarray, upper: float 
 
 
 def bulk_density(
-    lattice: Lattice,
-    centres: np.ndarray,
-    radius: np.ndarray,
-    boundary_points: np.ndarray,
-    diameters: float = 3.0,
-    min_samples: int = 2000,
+    lattice: Lattice, centres: np.ndarray, radius: np.ndarray, boundary_points: np.ndarray,
+    diameters: float = 3.0, min_samples: int = 2000,
 ) -> tuple[float | None, float]:
     """Solid fraction of the region more than ``diameters`` mean diameters from every wall.
 
@@ -181,6 +177,7 @@ def wall_density_profile(
     centres: np.ndarray,
     radius: np.ndarray,
     boundary_points: np.ndarray,
+    *,
     bin_width: float = 0.1,
     max_distance: float = 6.0,
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,209 @@
+"""The compiled pair loops: overlap forces of the harmonic contact energy, and the wall.
+
+For the energy ``E = 1/2 sum_ij max(0, r_i + r_j - d_ij)^2`` each overlapping pair adds
+``w (x_i - x_j)`` with ``w = overlap / d_ij`` to sphere i (and the opposite to j for internal
+pairs); the paper's relaxation (eqs. 2-3) and FIRE both move along these forces. Pairs are
+stored once (i < j), so each force is added to both ends and the loops are serial.
+
+The wall is one-sided for a sphere flagged ``escaped`` (its centre is outside the container):
+instead of the symmetric push, which would drive it further out, it is pushed back along the
+inward normal of each boundary sphere whose tangent plane it is behind, by the touching depth
+``r_i + r_b + out`` (:func:`wall_push`, shared by every loop over boundary pairs).
+
+One fused loop per list reads both centres, tests the overlap and adds the force without
+temporaries; in NumPy the same work is a dozen gathers and ``np.bincount`` scatters per pair.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from .neighbours import JIT
+
+
+class Walls(NamedTuple):
+    """The fixed boundary spheres as the kernels read them."""
+
+    #: (3, m) centres
+    B: np.ndarray
+    #: (m,) radii
+    rb: np.ndarray
+    #: (3, m) outward unit normals, or (3, 0) when the wall is not one-sided
+    NB: np.ndarray
+
+
+@nb.njit(inline="always", **JIT)
+def behind(d0: float, d1: float, d2: float, NB: np.ndarray, b: int) -> float:
+    """How far the offset (d0, d1, d2) from boundary sphere b lies beyond its tangent plane
+    (positive: behind the wall)."""
+    return d0 * NB[0, b] + d1 * NB[1, b] + d2 * NB[2, b]
+
+
+@nb.njit(inline="always", **JIT)
+def wall_push(F: np.ndarray, a: int, d0: float, d1: float, d2: float, rs: float, NB: np.ndarray, b: int) -> float:
+    """The one-sided wall: if the centre of sphere a, at offset (d0, d1, d2) from boundary
+    sphere b, is behind b's tangent plane, add to F[:, a] the push along b's inward normal by
+    the touching depth and return that depth; else return 0."""
+    out = behind(d0, d1, d2, NB, b)
+    if out <= 0.0:
+        return 0.0
+    ov = rs + out
+    F[0, a] -= NB[0, b] * ov
+    F[1, a] -= NB[1, b] * ov
+    F[2, a] -= NB[2, b] * ov
+    return ov
+
+
+@nb.njit(inline="always", **JIT)
+def escaped_push(
+    X: np.ndarray, r: np.ndarray, walls: Walls, a: int, b: int, escaped: np.ndarray, F: np.ndarray
+) -> tuple[float, float, float, float, float]:
+    """The internal-boundary pair (a, b): offset (d0, d1, d2) from b to a, radius sum rs, and
+    the one-sided push depth (0 unless the wall is one-sided, a is escaped and behind b's
+    tangent plane; the push is then added to F)."""
+    d0 = X[0, a] - walls.B[0, b]
+    d1 = X[1, a] - walls.B[1, b]
+    d2 = X[2, a] - walls.B[2, b]
+    rs = r[a] + walls.rb[b]
+    ov = 0.0
+    if walls.NB.shape[1] > 0 and escaped[a]:
+        ov = wall_push(F, a, d0, d1, d2, rs, walls.NB, b)
+    return d0, d1, d2, rs, ov
+
+
+@nb.njit(inline="always", **JIT)
+def offset(X: np.ndarray, a: int, b: int) -> tuple[float, float, float]:
+    """The offset X[:, a] - X[:, b] of two internal centres."""
+    return X[0, a] - X[0, b], X[1, a] - X[1, b], X[2, a] - X[2, b]
+
+
+@nb.njit(inline="always", **JIT)
+def add_pair(F: np.ndarray, a: int, b: int, w: float, d0: float, d1: float, d2: float) -> None:
+    """Add w (d0, d1, d2) to F[:, a] and subtract it from F[:, b]."""
+    F[0, a] += w * d0
+    F[1, a] += w * d1
+    F[2, a] += w * d2
+    F[0, b] -= w * d0
+    F[1, b] -= w * d1
+    F[2, b] -= w * d2
+
+
+@nb.njit(**JIT)
+def internal_forces(
+    X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray, count: np.ndarray
+) -> tuple[float, float]:
+    """Add the overlap forces of internal pairs (i[p], j[p]) to F (3, n) and their contacts to
+    count (n,). Returns (largest overlap rate, sum of squared overlaps)."""
+    molr = 0.0
+    e2 = 0.0
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0, d1, d2 = offset(X, a, b)
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        rs = r[a] + r[b]
+        if dd < rs * rs:
+            dist = np.sqrt(dd)
+            ov = rs - dist
+            w = ov / max(dist, 1e-300)
+            add_pair(F, a, b, w, d0, d1, d2)
+            count[a] += 1
+            count[b] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+    return molr, e2
+
+
+@nb.njit(**JIT)
+def behind_wall(X: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, flag: np.ndarray) -> int:
+    """Mark in flag (n,) the internal spheres whose centre is behind the tangent plane of a
+    boundary sphere of their list (pairs (i[p], j[p])); returns how many were marked."""
+    B, NB = walls.B, walls.NB
+    marked = 0
+    for p in range(i.shape[0]):
+        a = i[p]
+        if flag[a]:
+            continue
+        b = j[p]
+        if behind(X[0, a] - B[0, b], X[1, a] - B[1, b], X[2, a] - B[2, b], NB, b) > 0.0:
+            flag[a] = True
+            marked += 1
+    return marked
+
+
+@nb.njit(**JIT)
+def boundary_forces(
+    X: np.ndarray, r: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, escaped: np.ndarray,
+    F: np.ndarray, count: np.ndarray,
+) -> tuple[float, float]:
+    """Add the forces of internal-boundary pairs to F and count; returns (molr, sum ov^2).
+
+    A pair overlaps as two spheres do, except that a sphere flagged ``escaped`` gets the
+    one-sided push (:func:`wall_push`) from each boundary sphere it is behind.
+    """
+    molr = 0.0
+    e2 = 0.0
+    for p in range(i.shape[0]):
+        a = i[p]
+        d0, d1, d2, rs, ov = escaped_push(X, r, walls, a, j[p], escaped, F)
+        if ov > 0.0:
+            count[a] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+            continue
+        dd = d0 * d0 + d1 * d1 + d2 * d2
+        if dd < rs * rs:
+            dist = np.sqrt(dd)
+            ov = rs - dist
+            w = ov / max(dist, 1e-300)
+            F[0, a] += w * d0
+            F[1, a] += w * d1
+            F[2, a] += w * d2
+            count[a] += 1
+            molr = max(molr, ov / rs)
+            e2 += ov * ov
+    return molr, e2
+
+
+@nb.njit(**JIT)
+def internal_pull(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, F: np.ndarray) -> float:
+    """Add the overlap forces of internal pairs to F (3, n); returns the largest
+    w = (ri + rj) / d - 1 (overlap over distance; the overlap rate is w / (1 + w)).
+
+    Branch-free: a pair that does not overlap adds a zero force, which is cheaper than the
+    mispredicted branch around it (about half the pairs of a Verlet list overlap)."""
+    wmax = 0.0
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        d0, d1, d2 = offset(X, a, b)
+        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+        w = max((r[a] + r[b]) / np.sqrt(dd) - 1.0, 0.0)
+        add_pair(F, a, b, w, d0, d1, d2)
+        wmax = max(wmax, w)
+    return wmax
+
+
+@nb.njit(**JIT)
+def boundary_pull(
+    X: np.ndarray, r: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, escaped: np.ndarray, F: np.ndarray,
+) -> tuple[float, float]:
+    """:func:`boundary_forces` without contact counts, branch-free for spheres that are not
+    escaped. Returns (largest w of ordinary pairs, largest overlap rate of escaped pushes)."""
+    wmax = molr_out = 0.0
+    for p in range(i.shape[0]):
+        a = i[p]
+        d0, d1, d2, rs, ov = escaped_push(X, r, walls, a, j[p], escaped, F)
+        if ov <= 0.0:
+            dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+            w = max(rs / np.sqrt(dd) - 1.0, 0.0)
+            F[0, a] += w * d0
+            F[1, a] += w * d1
+            F[2, a] += w * d2
+            wmax = max(wmax, w)
+        else:
+            molr_out = max(molr_out, ov / rs)
+    return wmax, molr_out
