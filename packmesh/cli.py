@@ -134,6 +134,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="stop after this many relaxation iterations (default %(default)s)")
     _add_gmsh_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--keep-unconverged", action="store_true",
+                   help="write the outputs of a run that did not converge (exit 3 all the same)")
     p.add_argument("--tet", metavar="MESH", help="also write the tetrahedral mesh on the nodes: .msh .vtu .xdmf")
     p.add_argument("--boundary-spacing", choices=("full", "interior"), default="full",
                    help="write every boundary node (full, default) or only those thinned to the interior "
@@ -213,6 +215,12 @@ def _summary(report: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def _not_converged(rep: dict) -> str:
+    return (f"{rep['geometry']}: not converged after {rep['iterations']} iterations (largest overlap rate "
+            f"{rep['max_overlap_rate']:.3g}); parts of the container thinner than about four sphere radii "
+            f"({4 * rep['boundary_radius']:.3g}) cannot hold a sphere: use a larger -n")
+
+
 def _cmd_pack(args: argparse.Namespace) -> int:
     _check_outputs([(args.output, "output", export.suffixes()), (args.tet, "mesh", export.suffixes("mesh")),
                     (args.report, "report", (".json",))], [args.geometry])
@@ -236,6 +244,12 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     finally:
         if progress is not None:
             progress.close()
+    rep = result.report
+    if not rep["converged"] and not args.keep_unconverged:
+        print(_summary(rep))
+        print(f"packmesh: error: {_not_converged(rep)}; nothing written (--keep-unconverged writes it anyway)",
+              file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     if args.output and args.boundary_spacing == "interior":
         cloud = result.cloud()
         cloud.update(result.container_arrays())
@@ -243,22 +257,17 @@ def _cmd_pack(args: argparse.Namespace) -> int:
         if not args.output.lower().endswith(".npz"):
             thinned = {k: thinned[k] for k in export.FIELDS}
         export.write(args.output, thinned)
-        result.report["boundary_thinning"] = info
+        rep["boundary_thinning"] = info
     elif args.output:
         result.write(args.output)
     if args.report:
-        export.write_json(args.report, result.report)
-    print(_summary(result.report))
+        export.write_json(args.report, rep)
+    print(_summary(rep))
     if args.tet:
         _write_tetra(result, args.tet, None, args.gmsh_timeout)
-    rep = result.report
     if not rep["converged"]:
-        print(
-            f"packmesh: warning: {rep['geometry']}: not converged after {rep['iterations']} iterations "
-            f"(largest overlap rate {rep['max_overlap_rate']:.3g}); parts of the container thinner than "
-            f"about four sphere radii ({4 * rep['boundary_radius']:.3g}) cannot hold a sphere: use a larger -n",
-            file=sys.stderr,
-        )
+        print(f"packmesh: warning: {_not_converged(rep)}; written as asked, with converged: false in the report",
+              file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return 0
 

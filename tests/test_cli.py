@@ -206,3 +206,19 @@ def test_example_structure(tmp_path):
     assert data["first_peak_r_over_d"] == pytest.approx(1.0, abs=0.03)
     assert sum(data["coordination_histogram"]) == 1500
     assert {"rdf.png", "coordination.png", "wall_profile.png", "structure.json"} <= {p.name for p in tmp_path.iterdir()}
+
+
+def test_unconverged_run_writes_nothing_unless_asked(tmp_path, geometries, capsys):
+    """A run stopped before it converged exits 3 with a one-line error and writes no file; with
+    --keep-unconverged it writes them, flagged converged: false, and still exits 3."""
+    cube = str(geometries / "cube.geo")
+    out, rep, tet = tmp_path / "a.npz", tmp_path / "a.json", tmp_path / "a.vtu"
+    args = ["pack", cube, "-n", "150", "--max-iterations", "20", "-o", str(out), "--report", str(rep),
+            "--tet", str(tet), "--quiet"]
+    assert main(args) == 3
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("packmesh: error")]
+    assert len(err) == 1 and "not converged after" in err[0] and "nothing written" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    assert main(args + ["--keep-unconverged"]) == 3
+    assert "not converged" in capsys.readouterr().err
+    assert not json.loads(rep.read_text())["converged"] and out.exists() and tet.exists()
