@@ -16,14 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import gmsh_adapter, surface
-from .errors import GeometryError, InputError
+from . import gmsh_adapter, surface, worker
+from .errors import GeometryError, GmshTimeoutError, InputError
 
 # Reference-mesh resolution: elements per 2*pi of curvature, and the coarsest size as a
 # fraction of the bounding-box diagonal. 48 per turn keeps the faceting error of curved walls
 # (relative volume error ~ (2 pi / 48)^2 / 6 on a cylinder) near 0.3 %.
 _CURVATURE_ELEMENTS = 48
 _MAX_SIZE_FRACTION = 1.0 / 40.0
+# The uniform reference size where curvature sizing does not finish within this share of the
+# gmsh deadline: a chord error of a cylinder of radius R meshed at size h is about h^2 / (8 R).
+_FALLBACK_SIZE_FRACTION = 1.0 / 100.0
+_CURVATURE_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -327,6 +331,27 @@ def wall_surfaces(info: gmsh_adapter.ModelInfo, selected: tuple[int, ...]) -> li
     return [s for s, vols in info.surface_volumes.items() if sum(v in sel for v in vols) == 1]
 
 
+def _reference_mesh(
+    path: Path, diag: float, walls: list[int], trust_script: bool, timeout: float | None
+) -> tuple[gmsh_adapter.SurfaceMesh, list[str]]:
+    """The reference wall: gmsh's surface mesh with the size following curvature, and the notes
+    to report. gmsh's curvature sizing can loop forever on some built-in-kernel models (its
+    tutorials t2 and t5); given a quarter of the deadline, it falls back to a uniform mesh at
+    ``_FALLBACK_SIZE_FRACTION`` of the diagonal, said in the notes."""
+    limit = worker.DEFAULT_TIMEOUT if timeout is None else timeout
+    try:
+        return gmsh_adapter.mesh_surfaces(
+            path, diag * _MAX_SIZE_FRACTION, walls, curvature=_CURVATURE_ELEMENTS, size_min=diag * 1e-4,
+            trust_script=trust_script, phase="reference surface mesh", timeout=_CURVATURE_SHARE * limit,
+        ), []
+    except GmshTimeoutError:
+        size = diag * _FALLBACK_SIZE_FRACTION
+        mesh = gmsh_adapter.mesh_surfaces(path, size, walls, trust_script=trust_script,
+                                          phase="uniform reference surface mesh", timeout=timeout)
+        return mesh, [f"reference wall meshed at the uniform size {size:.3g} (gmsh's curvature sizing did not "
+                      f"finish within {_CURVATURE_SHARE * limit:.3g} s)"]
+
+
 def load(
     path: str | Path,
     volumes: list[int] | None = None,
@@ -344,6 +369,7 @@ def load(
     InputError with the file named.
     """
     path = Path(path)
+    repairs: list[str] = []
     info, mesh = gmsh_adapter.load(path, trust_script, gmsh_timeout)
     if info.discrete:
         if volumes or physical:
@@ -355,10 +381,8 @@ def load(
         selected = _select_volumes(info, volumes, physical, str(path))
         walls = wall_surfaces(info, selected)
         diag = float(np.linalg.norm(info.bbox[1] - info.bbox[0]))
-        mesh = gmsh_adapter.mesh_surfaces(
-            path, diag * _MAX_SIZE_FRACTION, walls, curvature=_CURVATURE_ELEMENTS, size_min=diag * 1e-4,
-            trust_script=trust_script, phase="reference surface mesh", timeout=gmsh_timeout,
-        )
+        mesh, note = _reference_mesh(path, diag, walls, trust_script, gmsh_timeout)
+        repairs.extend(note)
         groups = info.physical_groups
     clean = surface.validate(mesh.nodes, mesh.triangles, mesh.triangle_surface, str(path))
     wall = Wall(clean.vertices, clean.triangles, clean.surface)
@@ -382,7 +406,7 @@ def load(
         discrete=info.discrete,
         trust_script=trust_script,
         gmsh_timeout=gmsh_timeout,
-        repairs=clean.repairs,
+        repairs=tuple(repairs) + clean.repairs,
     )
 
 

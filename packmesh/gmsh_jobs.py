@@ -244,9 +244,13 @@ def _collect_triangles(surfaces: list[int]) -> SurfaceMesh:
     for s in surfaces:
         types, _, nodes = gmsh.model.mesh.getElements(2, s)
         for etype, enodes in zip(types, nodes):
-            if etype != 2:  # linear triangles only; anything else was switched off above
+            if etype == 2:
+                t = lookup[enodes.astype(np.int64)].reshape(-1, 3)
+            elif etype == 3:  # quadrangles of a structured extrusion (Extrude ... Layers; Recombine)
+                q = lookup[enodes.astype(np.int64)].reshape(-1, 4)
+                t = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+            else:  # linear triangles and quadrangles only; anything else was switched off above
                 raise GeometryError(f"surface {s}: unexpected element type {etype}")
-            t = lookup[enodes.astype(np.int64)].reshape(-1, 3)
             tris.append(t)
             owner.append(np.full(len(t), s, dtype=np.int32))
     if not tris:

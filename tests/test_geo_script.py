@@ -385,9 +385,12 @@ REFUSED_TUTORIALS = {
     "t17.geo": ('"t17_bgmesh.pos"', "'.pos' file"),
     "t21.geo": ("Mesh", "meshes inside the script"),
 }
-# tutorials that define a volume and load in a few seconds; t2, t5, t13 (the surface mesh never finishes or
-# takes minutes) and t19 (~35 s) are left out for time, t3 because the loader refuses its recombined quads
-LOADABLE_TUTORIALS = ["t14.geo", "t15.geo", "t16.geo", "t18.geo", "t20.geo"]
+# tutorials that define a volume, with the gmsh deadline of their load: t2 and t5 send gmsh's curvature sizing
+# into an endless loop (the loader falls back to a uniform reference mesh after a quarter of the deadline), t3
+# has structured quadrangles (Extrude ... Layers; Recombine); t13 (an STL, ~80 s) and t19 (~35 s) are left out
+# for time
+LOADABLE_TUTORIALS = {"t2.geo": 8.0, "t3.geo": None, "t5.geo": 20.0, "t14.geo": None, "t15.geo": None,
+                      "t16.geo": None, "t18.geo": None, "t20.geo": None}
 
 needs_tutorials = pytest.mark.skipif(
     not TUTORIALS.is_dir(), reason=f"gmsh's tutorials are not installed at {TUTORIALS}"
@@ -407,11 +410,14 @@ def test_tutorial(name):
 
 
 @needs_tutorials
-@pytest.mark.parametrize("name", LOADABLE_TUTORIALS)
+@pytest.mark.parametrize("name", sorted(LOADABLE_TUTORIALS))
 def test_tutorial_volume_loads(name):
-    container = _checked_load(TUTORIALS / name)
-    assert container.volume > 0
-    assert container.volumes
+    timeout = LOADABLE_TUTORIALS[name]
+    geo_script.check(TUTORIALS / name)
+    container = geometry.load(TUTORIALS / name, gmsh_timeout=timeout)
+    assert container.volume > 0 and container.volumes
+    uniform = any("uniform size" in note for note in container.repairs)
+    assert uniform == (timeout is not None)  # the curvature-sizing hang is what the fallback catches
 
 
 # --- property-based: the tokenizer and the skipper on random text
