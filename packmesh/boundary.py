@@ -36,9 +36,11 @@ class BoundarySpheres:
     surface_tag: (m,) int32 surface entity of each node (the smallest adjacent tag on edges
     and corners); physical_tag: (m,) int32 physical group of that surface, -1 where none;
     triangles: (t, 3) outward-oriented surface triangles on the nodes (empty for sampled STL
-    and ``.msh`` walls); mesh_size: the gmsh size used (the sampling distance for those);
-    triangle_surface: (t,) int32 surface entity of each triangle; method: how the nodes were
-    placed (gmsh's surface mesh, or sampled with the reason).
+    and ``.msh`` walls); mesh_size: the gmsh mesh size of the surface mesh the nodes are the
+    nodes of (None for sampled walls); triangle_surface: (t,) int32 surface entity of each
+    triangle; method: how the nodes were placed (gmsh's surface mesh, or sampled with the
+    reason); sampling_distance: for sampled walls, the exclusion distance the sampler thinned
+    the candidates to (no two nodes closer; None for gmsh meshes).
     """
 
     points: np.ndarray
@@ -47,18 +49,24 @@ class BoundarySpheres:
     surface_tag: np.ndarray
     physical_tag: np.ndarray
     triangles: np.ndarray
-    mesh_size: float
+    mesh_size: float | None
     triangle_surface: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
     method: str = "sampled"
+    sampling_distance: float | None = None
 
     def __len__(self) -> int:
         return len(self.points)
 
 
-def target_spacing(radius: float, overlap: float) -> float:
-    """Centre distance at which two spheres of ``radius`` overlap at rate ``overlap``."""
+def check_overlap(overlap: float) -> None:
+    """Raise InputError unless the overlap rate is in (0, 1); the library's entry points
+    (:func:`packmesh.pack`, :func:`make_boundary`) call it once, the functions below trust it."""
     if not 0.0 < overlap < 1.0:
         raise InputError(f"overlap rate must be in (0, 1), got {overlap}")
+
+
+def target_spacing(radius: float, overlap: float) -> float:
+    """Centre distance at which two spheres of ``radius`` overlap at rate ``overlap``."""
     return 2.0 * radius * (1.0 - overlap)
 
 
@@ -111,6 +119,14 @@ def make_boundary(
     the surface is sampled directly instead (:func:`sample_surface`, using ``rng``); the
     ``method`` field says which.
     """
+    check_overlap(overlap)
+    return place_boundary(container, radius, overlap, rng)
+
+
+def place_boundary(
+    container: Container, radius: float, overlap: float, rng: np.random.Generator | None = None
+) -> BoundarySpheres:
+    """:func:`make_boundary` for an overlap rate already checked (:func:`check_overlap`)."""
     d = target_spacing(radius, overlap)
     if not container.discrete:
         return check_coverage(container, _meshed_boundary(container, radius, d, reparametrise=False), d)
@@ -255,5 +271,6 @@ def sample_surface(container: Container, radius: float, spacing: float, rng: np.
         surface_tag=tag[keep],
         physical_tag=physical,
         triangles=np.zeros((0, 3), dtype=np.int64),
-        mesh_size=float(delta),
+        mesh_size=None,
+        sampling_distance=float(delta),
     )

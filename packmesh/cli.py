@@ -14,7 +14,7 @@ import signal
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import NoReturn, TextIO
 
@@ -33,45 +33,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
+def _argument_type(convert: Callable[[str], float], what: str, valid: Callable[[float], bool],
+                   rule: str) -> Callable[[str], float]:
+    """An argparse ``type``: ``convert`` the text (else "'text' is not ``what``"), then refuse a
+    value that is not ``valid`` ("must be ``rule``, got ..."; a whole number is shown as read)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not {what}") from None
+        if not valid(value):
+            raise argparse.ArgumentTypeError(f"must be {rule}, got {value if convert is int else text}")
+        return value
+
+    return parse
 
 
-def _float(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-
-
-def _positive_float(text: str) -> float:
-    value = _float(text)
-    if not value > 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
-    return value
-
-
-def _rate(text: str) -> float:
-    value = _float(text)
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be strictly between 0 and 1, got {text}")
-    return value
+_positive_int = _argument_type(int, "a whole number", lambda v: v >= 1, "at least 1")
+_seed = _argument_type(int, "a whole number", lambda v: v >= 0, "0 or more")
+_positive_float = _argument_type(float, "a number", lambda v: v > 0 and math.isfinite(v), "a positive number")
+_rate = _argument_type(float, "a number", lambda v: 0.0 < v < 1.0, "strictly between 0 and 1")
 
 
 class Progress:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -94,6 +95,8 @@ def _last_error(exc: Exception) -> str:
 def _read(path: Path) -> None:
     """Read ``path`` into the current model; STL and ``.msh`` surfaces with duplicate nodes merged."""
     suffix = path.suffix.lower()
+    if suffix == ".stl":
+        _refuse_non_finite(path, _non_finite_stl_vertices(path))
     gmsh.logger.start()
     try:
         if suffix in DISCRETE_SUFFIXES:
@@ -111,8 +114,34 @@ def _read(path: Path) -> None:
     if not gmsh.model.getEntities():
         kind = "surface mesh" if suffix in DISCRETE_SUFFIXES else "shape"
         raise GeometryError(f"{path}: gmsh read no {kind} from the file (empty, or not a {suffix} file)")
+    if suffix in DISCRETE_SUFFIXES:
+        _, coords, _ = gmsh.model.mesh.getNodes()
+        _refuse_non_finite(path, int(np.count_nonzero(~np.all(np.isfinite(np.reshape(coords, (-1, 3))), axis=1))))
     if suffix in CAD_SUFFIXES and not gmsh.model.getEntities(3):
         _sew_volume()
+
+
+# a vertex line of an ASCII STL with a coordinate C's strtod reads as NaN or infinite
+_NON_FINITE_VERTEX = re.compile(rb"\s*vertex\b[^\n]*?(?<![0-9A-Za-z_.])[-+]?(?:inf|nan)", re.IGNORECASE)
+_STL_RECORD = np.dtype([("normal", "<f4", 3), ("vertex", "<f4", (3, 3)), ("attribute", "<u2")])
+
+
+def _non_finite_stl_vertices(path: Path) -> int:
+    """How many vertices of the STL file ``path`` have a NaN or infinite coordinate: gmsh drops
+    their triangles as degenerate, which leaves a hole in the wall or no surface at all."""
+    with path.open("rb") as fh:
+        head = fh.read(84)
+    if len(head) == 84 and path.stat().st_size == 84 + _STL_RECORD.itemsize * int.from_bytes(head[80:], "little"):
+        vertices = np.fromfile(path, dtype=_STL_RECORD, offset=84)["vertex"].reshape(-1, 3)
+        return int(np.count_nonzero(~np.all(np.isfinite(vertices), axis=1)))
+    with path.open("rb") as fh:  # ASCII (text bytes never spell a binary NaN or infinity)
+        return sum(1 for line in fh if _NON_FINITE_VERTEX.match(line))
+
+
+def _refuse_non_finite(path: Path, bad: int) -> None:
+    if bad:
+        what = "1 vertex" if bad == 1 else f"{bad} vertices"
+        raise GeometryError(f"{path}: {what} with NaN or infinite coordinates")
 
 
 def _sew_volume() -> None:
@@ -199,21 +228,11 @@ def _reset_size_controls(clear: bool = True) -> None:
         gmsh.option.setNumber(name, value)
 
 
-def mesh_surfaces(
-    path: str,
-    size: float,
-    surfaces: list[int] | None = None,
-    curvature: int = 0,
-    size_min: float | None = None,
-    trust_script: bool = False,
-    reparametrise: bool = False,
-) -> SurfaceMesh:
-    """Job: mesh all surfaces of ``path`` with triangles of size ``size``; return those of ``surfaces``.
-
-    With ``curvature`` > 0 the size also follows curvature (that many elements per 2 pi),
-    bounded below by ``size_min``; otherwise the size is exactly ``size`` everywhere, whatever
-    the file asked for. ``reparametrise`` first makes an STL / ``.msh`` surface remeshable.
-    """
+def mesh_surfaces(path: str, size: float, surfaces: list[int] | None = None, curvature: int = 0,
+                  size_min: float | None = None, trust_script: bool = False,
+                  reparametrise: bool = False) -> SurfaceMesh:
+    """Job: mesh all surfaces of ``path`` with triangles of size ``size``; return those of ``surfaces``
+    (the arguments are those of :func:`packmesh.gmsh_adapter.mesh_surfaces`)."""
     global _loaded
     if reparametrise and _loaded is not None and _loaded[-1]:
         # clearing a reparametrised surface's mesh leaves gmsh remeshing it very slowly (t13_data.stl:
@@ -290,23 +309,12 @@ def _embed_points(points: np.ndarray, embedded: np.ndarray, volume: int) -> None
     gmsh.model.mesh.embed(0, tags, 3, volume)
 
 
-def mesh_on_nodes(
-    points: np.ndarray,
-    triangles: np.ndarray,
-    triangle_surface: np.ndarray,
-    embedded: np.ndarray,
-    algorithm: str = "hxt",
-    optimize: bool = True,
-) -> tuple[VolumeMesh, VolumeMesh | None]:
-    """Job: tetrahedralise the region bounded by ``triangles`` with exactly the given nodes.
-
-    points: (N, 3); triangles: (T, 3) indices into ``points``, a closed conforming surface;
-    triangle_surface: (T,) surface tag of each triangle; embedded: (K,) indices of the interior
-    nodes. gmsh meshes the volume of the surface loop with the interior nodes embedded and a
-    mesh size so large that it refines nothing, and no optimisation; with ``optimize`` gmsh's
-    default tetrahedron optimiser then runs on that mesh. Returns (raw mesh, optimised mesh or
-    None). Raises GeometryError if gmsh fails or adds or moves a node.
-    """
+def mesh_on_nodes(points: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray, embedded: np.ndarray,
+                  algorithm: str = "hxt", optimize: bool = True) -> tuple[VolumeMesh, VolumeMesh | None]:
+    """Job: tetrahedralise the region bounded by ``triangles`` with exactly the given nodes (the
+    arguments and result are those of :func:`packmesh.gmsh_adapter.mesh_on_nodes`). The first
+    mesh is made without optimisation; with ``optimize`` gmsh's default tetrahedron optimiser
+    then runs on it."""
     _new_session()
     try:
         surfaces = _add_discrete_surfaces(points, triangles, triangle_surface)

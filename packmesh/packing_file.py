@@ -18,21 +18,12 @@ from .errors import InputError
 # name: (shape with "N" for the node count, "V" for wall vertices, "*" for any length; kind)
 # where kind "f" is real, "i" integer, "U" text.
 _LAYOUT = {
-    "points": (("N", 3), "f"),
-    "radius": (("N",), "f"),
-    "kind": (("N",), "i"),
-    "normal": (("N", 3), "f"),
-    "surface_tag": (("N",), "i"),
-    "physical_tag": (("N",), "i"),
-    "wall_vertices": (("V", 3), "f"),
-    "wall_triangles": (("T", 3), "i"),
-    "wall_surface": (("T",), "i"),
-    "boundary_triangles": (("B", 3), "i"),
-    "boundary_triangle_surface": (("B",), "i"),
-    "container_volume": (("*",), "f"),
-    "surface_physical": (("*", 2), "i"),
-    "physical_groups": (("G", 2), "i"),
-    "physical_names": (("G",), "U"),
+    "points": (("N", 3), "f"), "radius": (("N",), "f"), "kind": (("N",), "i"),
+    "normal": (("N", 3), "f"), "surface_tag": (("N",), "i"), "physical_tag": (("N",), "i"),
+    "wall_vertices": (("V", 3), "f"), "wall_triangles": (("T", 3), "i"), "wall_surface": (("T",), "i"),
+    "boundary_triangles": (("B", 3), "i"), "boundary_triangle_surface": (("B",), "i"),
+    "container_volume": (("*",), "f"), "surface_physical": (("*", 2), "i"),
+    "physical_groups": (("G", 2), "i"), "physical_names": (("G",), "U"),
 }
 _REQUIRED = ("points", "radius", "kind")
 _INT32 = np.iinfo(np.int32)

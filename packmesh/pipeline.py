@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import boundary as boundary_mod
-from . import checks, export, geometry, metrics
+from . import checks, export, geometry, metrics, worker
 from .boundary import BoundarySpheres
 from .errors import GeometryError, InputError, ResourceError
 from .geometry import Container
@@ -93,14 +93,7 @@ class Packing:
 
 def available_memory() -> int:
     """Bytes of memory available now (MemAvailable), or total physical memory as a fallback."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return worker.available_memory() or os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 def sample_count(n: int, n_boundary: int) -> int:
@@ -215,6 +208,16 @@ def resolve_count(container: Container, n: int | None, radius: float | None, phi
     return int(n), estimate_radius(container.volume, int(n), phi)
 
 
+def _container(source: str | Path | Container, volumes: list[int] | None, physical: list[str] | None,
+               trust_script: bool, gmsh_timeout: float | None) -> Container:
+    """The container ``source`` names (loaded from its file), with ``gmsh_timeout`` when given."""
+    container = source if isinstance(source, Container) else geometry.load(
+        source, volumes, physical, trust_script, gmsh_timeout)
+    if gmsh_timeout is not None and container.gmsh_timeout != gmsh_timeout:
+        container = replace(container, gmsh_timeout=gmsh_timeout)
+    return container
+
+
 def pack(
     geometry_source: str | Path | Container,
     n: int | None = None,
@@ -244,15 +247,9 @@ def pack(
     params = params or PackingParameters()
     if method is not None:
         params = replace(params, method=method)
-    boundary_mod.target_spacing(1.0, overlap)  # validates the overlap rate before any work
+    boundary_mod.check_overlap(overlap)  # before any work
     clock.lap("")
-    container = (
-        geometry_source
-        if isinstance(geometry_source, Container)
-        else geometry.load(geometry_source, volumes, physical, trust_script, gmsh_timeout)
-    )
-    if gmsh_timeout is not None and container.gmsh_timeout != gmsh_timeout:
-        container = replace(container, gmsh_timeout=gmsh_timeout)
+    container = _container(geometry_source, volumes, physical, trust_script, gmsh_timeout)
     where = str(container.source)
     n, r_est = resolve_count(container, n, radius, params.phi_estimate)
     check_memory(n, boundary_mod.estimate_count(container, r_est, overlap), where)
@@ -261,7 +258,7 @@ def pack(
         progress("surface mesh", 0, math.nan, math.nan)
     rng = np.random.default_rng(seed)
     checks.check_thickness(container, n, r_est, rng.spawn(1)[0])  # leaves rng's own stream as it was
-    walls = boundary_mod.make_boundary(container, r_est, overlap, rng)
+    walls = boundary_mod.place_boundary(container, r_est, overlap, rng)
     clock.lap("surface_mesh")
     lattice, v_env = envelope(container, walls, n, r_est)
     x0 = seed_points(container, n, rng, walls, r_est)
@@ -287,6 +284,7 @@ def pack(
         **measured,
         "boundary_overlap_rate": boundary_mod.overlap_statistics(walls.points, walls.radius),
         "boundary_mesh_size": walls.mesh_size,
+        "boundary_sampling_distance": walls.sampling_distance,
         "boundary_method": walls.method,
         "n_outside": int(np.count_nonzero(~container.contains(x))),
         **{k: getattr(result, k) for k in _ENGINE_ENTRIES},

@@ -358,6 +358,36 @@ def intersecting_pairs(vertices: np.ndarray, triangles: np.ndarray, chunk: int =
     return np.concatenate(found) if found else np.zeros((0, 2), dtype=np.int64)
 
 
+def _closed_manifold_edges(triangles: np.ndarray, n_vertices: int,
+                           where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The half-edges of :func:`_edges` for the (T, 3) ``triangles``; raises GeometryError unless
+    every edge has exactly two triangles and the triangles around every vertex form one fan."""
+    half, owner, edge_id = _edges(triangles)
+    count = np.bincount(edge_id)
+    if np.any(count == 1):
+        raise GeometryError(f"{where}: the surface is not closed ({_plural(int(np.sum(count == 1)), 'open edge')}), "
+                            "so it bounds no volume")
+    if np.any(count > 2):
+        raise GeometryError(f"{where}: the surface is not manifold ({_plural(int(np.sum(count > 2)), 'edge')} "
+                            "shared by more than two triangles)")
+    fans = _fan_components(triangles, half, owner, edge_id, n_vertices)
+    if np.any(fans > 1):
+        raise GeometryError(f"{where}: the surface is not manifold ({_plural(int(np.sum(fans > 1)), 'vertex')} "
+                            "where separate parts of the surface touch)".replace("vertexs", "vertices"))
+    return half, owner, edge_id
+
+
+def _refuse_intersections(vertices: np.ndarray, triangles: np.ndarray, shell: np.ndarray, where: str) -> None:
+    """Raise GeometryError if two of the (T, 3) ``triangles`` intersect (``shell``: (T,) shell ids)."""
+    hits = intersecting_pairs(vertices, triangles)
+    if len(hits):
+        cross = np.count_nonzero(shell[hits[:, 0]] != shell[hits[:, 1]])
+        what = "shells that overlap or intersect each other" if cross else "a surface that intersects itself"
+        x = vertices[triangles[hits[0, 0]]].mean(0)
+        raise GeometryError(f"{where}: {what} ({_plural(len(hits), 'intersecting triangle pair')}, "
+                            f"e.g. near ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}))")
+
+
 def validate(vertices: np.ndarray, triangles: np.ndarray, surface: np.ndarray | None, where: str,
              check_intersections: bool = True) -> CleanSurface:
     """Check, heal and orient a triangulated wall.
@@ -409,31 +439,14 @@ def validate(vertices: np.ndarray, triangles: np.ndarray, surface: np.ndarray | 
         repairs.append(f"removed {_plural(len(triangles) - len(keep), 'duplicated triangle')} "
                        "(a duplicated shell or face)")
         triangles, surface = triangles[keep], surface[keep]
-    half, owner, edge_id = _edges(triangles)
-    count = np.bincount(edge_id)
-    if np.any(count == 1):
-        raise GeometryError(f"{where}: the surface is not closed ({_plural(int(np.sum(count == 1)), 'open edge')}), "
-                            "so it bounds no volume")
-    if np.any(count > 2):
-        raise GeometryError(f"{where}: the surface is not manifold ({_plural(int(np.sum(count > 2)), 'edge')} "
-                            "shared by more than two triangles)")
-    fans = _fan_components(triangles, half, owner, edge_id, len(vertices))
-    if np.any(fans > 1):
-        raise GeometryError(f"{where}: the surface is not manifold ({_plural(int(np.sum(fans > 1)), 'vertex')} "
-                            "where separate parts of the surface touch)".replace("vertexs", "vertices"))
+    half, owner, edge_id = _closed_manifold_edges(triangles, len(vertices), where)
     triangles, shell, flipped = _orient_shells(triangles, half, owner, edge_id, where)
     vol = shell_volumes(vertices, triangles, shell)
     if np.any(np.abs(vol) <= 1e-12 * diag**3):
         raise GeometryError(f"{where}: a closed shell encloses no volume (it is flat)")
     depth = _nesting_depth(vertices, triangles, shell, where)
     if check_intersections:
-        hits = intersecting_pairs(vertices, triangles)
-        if len(hits):
-            cross = np.count_nonzero(shell[hits[:, 0]] != shell[hits[:, 1]])
-            what = "shells that overlap or intersect each other" if cross else "a surface that intersects itself"
-            x = vertices[triangles[hits[0, 0]]].mean(0)
-            raise GeometryError(f"{where}: {what} ({_plural(len(hits), 'intersecting triangle pair')}, "
-                                f"e.g. near ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}))")
+        _refuse_intersections(vertices, triangles, shell, where)
     # outer shells outward (positive volume), cavities inward, islands in cavities outward
     flip_shell = np.sign(vol) != np.where(depth % 2 == 0, 1.0, -1.0)
     flip = flip_shell[shell]

@@ -106,7 +106,8 @@ class _ReplyUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError(f"refusing {module}.{name} in a gmsh worker reply")
 
 
-def _available_memory() -> int:
+def available_memory() -> int:
+    """Bytes of memory available now (MemAvailable in /proc/meminfo), 0 where it is not known."""
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
@@ -142,7 +143,7 @@ class Worker:
         self.folder = Path(tempfile.mkdtemp(prefix="packmesh-gmsh-"))
         job_r, job_w = os.pipe()
         reply_r, reply_w = os.pipe()
-        memory = int(_MEMORY_SHARE * _available_memory())
+        memory = int(_MEMORY_SHARE * available_memory())
         package = str(Path(__file__).resolve().parent)
         search = json.dumps([p for p in sys.path if p and os.path.isabs(p)])
         try:

@@ -1,4 +1,4 @@
-"""The default-deny ``.geo`` check (packmesh/geo_script.py): hostile scripts, gmsh's tutorials, a fuzz test."""
+"""The default-deny ``.geo`` check (packmesh/geo_script/): hostile scripts, gmsh's tutorials, a fuzz test."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ _KEYWORD_REASONS = {
     "DirName": "file names", "AbsolutePath": "file names", "Struct": "name spaces", "NewModel": "model",
 }
 for _kw in sorted(geo_script.KEYWORDS - geo_script.ALLOWED_KEYWORDS):
-    _why = _KEYWORD_REASONS.get(_kw) or re.escape(geo_script._REFUSED_KEYWORD_REASON.get(_kw, "allow-list"))
+    _why = _KEYWORD_REASONS.get(_kw) or re.escape(geo_script.REFUSED_KEYWORD_REASON.get(_kw, "allow-list"))
     _add(f"keyword-{_kw}", f"x = 1;\n{_kw}(\"a\");\n", 2, _kw, _why)
 
 # --- the issue's cases
@@ -471,7 +471,7 @@ def test_tokens_round_trip(pieces, spaces):
                                ("If", "EndIf", "ElseIf", 4)]))
 def test_skipper_terminates_within_the_text(text, words):
     skip, until, until2, sub2 = words
-    stop = geo_script._skip_end(text, 0, skip, until, until2, sub2)
+    stop = geo_script.skip_end(text, 0, skip, until, until2, sub2)
     assert 0 <= stop <= len(text)
 
 

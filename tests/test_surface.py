@@ -250,7 +250,16 @@ def _stl_files(tmp: Path) -> list[tuple[str, Path, str]]:
         cases.append((kind, write_ascii_stl(tmp / f"{kind.replace(' ', '_')}.stl", cv, ct), words))
     text = write_ascii_stl(tmp / "nan.stl", v, t).read_text().replace("vertex 1.0 1.0 1.0", "vertex nan 1.0 1.0", 1)
     (tmp / "nan.stl").write_text(text)
-    cases.append(("NaN text", tmp / "nan.stl", "error"))
+    cases.append(("NaN text", tmp / "nan.stl", "NaN or infinite"))
+    for name, word in (("inf", "inf"), ("minus_inf", "-inf"), ("nan_z", "NaN")):
+        spelled = text.replace("vertex nan 1.0 1.0", f"vertex 1.0 1.0 {word}", 1)
+        (tmp / f"{name}.stl").write_text(spelled)
+        cases.append((f"{word} text", tmp / f"{name}.stl", "NaN or infinite"))
+    for name, value in (("bininf", np.inf), ("binnan", np.nan)):
+        bad = v.copy()
+        bad[2, 0] = value
+        (tmp / f"{name}.stl").write_bytes(binary_stl(bad, t))
+        cases.append((f"binary {value}", tmp / f"{name}.stl", "NaN or infinite"))
     (tmp / "empty.stl").write_bytes(b"")
     cases.append(("empty", tmp / "empty.stl", "error"))
     (tmp / "garbage.stl").write_text("this is not an STL file at all\n" * 20)
