@@ -36,8 +36,8 @@ class BoundarySpheres:
     surface_tag: (m,) int32 surface entity of each node (the smallest adjacent tag on edges
     and corners); physical_tag: (m,) int32 physical group of that surface, -1 where none;
     triangles: (t, 3) outward-oriented surface triangles on the nodes (empty for sampled STL
-    and ``.msh`` walls); mesh_size: the gmsh mesh size of the surface mesh the nodes are the
-    nodes of (None for sampled walls); triangle_surface: (t,) int32 surface entity of each
+    and ``.msh`` walls); mesh_size: the gmsh mesh size of the surface mesh whose nodes these
+    are (None for sampled walls); triangle_surface: (t,) int32 surface entity of each
     triangle; method: how the nodes were placed (gmsh's surface mesh, or sampled with the
     reason); sampling_distance: for sampled walls, the exclusion distance the sampler thinned
     the candidates to (no two nodes closer; None for gmsh meshes).

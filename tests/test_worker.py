@@ -202,14 +202,14 @@ WRITE_AND_SIGNAL = """
 import os, signal, sys
 from packmesh import cli, export
 
-original = export._WRITERS[".vtu"]
+original = export._WRITERS["cloud", ".vtu"]
 
 def slow_writer(path, cloud):
     original(path, cloud)
     os.kill(os.getpid(), signal.SIGTERM)  # arrives while the temporary file exists
     raise AssertionError("the signal did not interrupt the write")
 
-export._WRITERS[".vtu"] = slow_writer
+export._WRITERS["cloud", ".vtu"] = slow_writer
 sys.exit(cli.main(sys.argv[1:]))
 """
 
