@@ -12,12 +12,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import gmsh_adapter
+from . import gmsh_adapter, worker
 from . import surface as surface_mod
 from .boundary_nodes import feature_edges as _feature_edges
 from .boundary_nodes import independent_set as _priority_independent_set
 from .boundary_nodes import nearest_neighbour_distance
-from .errors import GeometryError, InputError
+from .errors import GeometryError, GmshTimeoutError, InputError
 from .geometry import Container
 
 # Median nearest-neighbour distance over mesh size for gmsh's Frontal-Delaunay triangles: the
@@ -179,14 +179,26 @@ def check_coverage(container: Container, spheres: BoundarySpheres, spacing: floa
     return spheres
 
 
+def _surface_mesh(container: Container, size: float, walls: list[int] | None, reparametrise: bool,
+                  phase: str) -> gmsh_adapter.SurfaceMesh:
+    """gmsh's surface mesh at ``size``: Frontal-Delaunay, given a quarter of the deadline, and
+    Delaunay with the whole deadline where Frontal-Delaunay stalls."""
+    limit = worker.DEFAULT_TIMEOUT if container.gmsh_timeout is None else container.gmsh_timeout
+    kwargs = {"trust_script": container.trust_script, "reparametrise": reparametrise, "phase": phase}
+    try:
+        return gmsh_adapter.mesh_surfaces(container.source, size, walls, timeout=0.25 * limit, **kwargs)
+    except GmshTimeoutError:
+        return gmsh_adapter.mesh_surfaces(container.source, size, walls, algorithm="delaunay",
+                                          timeout=container.gmsh_timeout, **kwargs)
+
+
 def _meshed_boundary(container: Container, radius: float, d: float, reparametrise: bool) -> BoundarySpheres:
     """Boundary spheres on the nodes of gmsh's surface mesh whose median spacing is ``d``."""
     walls = None if reparametrise else list(container.wall_surfaces)
     phase = "boundary surface mesh of the reparametrised surface" if reparametrise else "boundary surface mesh"
     size = d / _NN_PER_SIZE
     for _ in range(_MAX_REMESH):
-        mesh = gmsh_adapter.mesh_surfaces(container.source, size, walls, trust_script=container.trust_script,
-                                          reparametrise=reparametrise, phase=phase, timeout=container.gmsh_timeout)
+        mesh = _surface_mesh(container, size, walls, reparametrise, phase)
         if len(mesh.nodes) < 4:
             raise GeometryError(f"{container.source}: the {phase} has {len(mesh.nodes)} nodes")
         median = float(np.median(nearest_neighbour_distance(mesh.nodes)))

@@ -88,6 +88,11 @@ def load(
                        where=str(path), phase="reading of the file", timeout=timeout)
 
 
+# gmsh's 2D algorithms: Frontal-Delaunay (6) gives the most regular triangles; Delaunay (5) is the
+# fallback where Frontal-Delaunay stalls (it took minutes on the gourd's revolved spline at some sizes).
+SURFACE_ALGORITHMS = {"frontal-delaunay": 6, "delaunay": 5}
+
+
 def mesh_surfaces(
     path: Path,
     size: float,
@@ -97,6 +102,7 @@ def mesh_surfaces(
     *,
     trust_script: bool = False,
     reparametrise: bool = False,
+    algorithm: str = "frontal-delaunay",
     phase: str = "surface mesh",
     timeout: float | None = None,
 ) -> SurfaceMesh:
@@ -107,11 +113,12 @@ def mesh_surfaces(
     bounded below by ``size_min``; otherwise the size is exactly ``size`` everywhere, whatever
     the file asked for. ``reparametrise``: an STL / ``.msh`` surface is first classified into
     patches and reparametrised (gmsh's classifySurfaces + createGeometry), so that it can be
-    remeshed; its patches are the surfaces then.
+    remeshed; its patches are the surfaces then. ``algorithm`` is one of :data:`SURFACE_ALGORITHMS`.
     """
     path = Path(path)
     kwargs = {"path": str(path.resolve()), "size": float(size), "surfaces": surfaces, "curvature": curvature,
-              "size_min": size_min, "trust_script": trust_script, "reparametrise": reparametrise}
+              "size_min": size_min, "trust_script": trust_script, "reparametrise": reparametrise,
+              "algorithm": SURFACE_ALGORITHMS[algorithm]}
     return worker.call("mesh_surfaces", kwargs, where=str(path), phase=phase, timeout=timeout)
 
 

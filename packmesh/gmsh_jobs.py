@@ -230,7 +230,7 @@ def _reset_size_controls(clear: bool = True) -> None:
 
 def mesh_surfaces(path: str, size: float, surfaces: list[int] | None = None, curvature: int = 0,
                   size_min: float | None = None, trust_script: bool = False,
-                  reparametrise: bool = False) -> SurfaceMesh:
+                  reparametrise: bool = False, algorithm: int = 6) -> SurfaceMesh:
     """Job: mesh all surfaces of ``path`` with triangles of size ``size``; return those of ``surfaces``
     (the arguments are those of :func:`packmesh.gmsh_adapter.mesh_surfaces`)."""
     global _loaded
@@ -242,6 +242,7 @@ def mesh_surfaces(path: str, size: float, surfaces: list[int] | None = None, cur
     _reset_size_controls(clear=not reparametrise)
     if reparametrise:
         _loaded = (*_loaded[:-1], True)
+    gmsh.option.setNumber("Mesh.Algorithm", algorithm)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", curvature)
     gmsh.option.setNumber("Mesh.MeshSizeMax", size)
     gmsh.option.setNumber("Mesh.MeshSizeMin", size if size_min is None else size_min)
