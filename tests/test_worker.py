@@ -72,10 +72,11 @@ def test_curvature_sizing_of_t5_is_bounded(tmp_path, capsys):
     if not t5.exists():
         pytest.skip(f"gmsh's tutorials are not installed at {TUTORIALS}")
     out = tmp_path / "t5.npz"
-    # gmsh's curvature sizing of t5 does not return (issue 13); the deadline ends it
+    # gmsh's curvature sizing of t5 does not return: after a quarter of the deadline the loader falls back to a
+    # uniform reference mesh, which the 3 s deadline then ends
     assert main(["pack", str(t5), "-n", "100", "--quiet", "--gmsh-timeout", "3", "-o", str(out)]) == 1
     err = _one_line(capsys.readouterr().err)
-    assert "t5.geo: gmsh did not finish the reference surface mesh within 3 s" in err, err
+    assert "t5.geo: gmsh did not finish the uniform reference surface mesh within 3 s" in err, err
     assert not out.exists()
 
 
