@@ -16,7 +16,7 @@ from . import gmsh_adapter, worker
 from . import surface as surface_mod
 from .boundary_nodes import feature_edges as _feature_edges
 from .boundary_nodes import independent_set as _priority_independent_set
-from .boundary_nodes import nearest_neighbour_distance
+from .boundary_nodes import nearest_neighbour_distance, surface_samples
 from .errors import GeometryError, GmshTimeoutError, InputError
 from .geometry import Container
 
@@ -137,23 +137,6 @@ def place_boundary(
         return check_coverage(container, replace(sampled, method=f"sampled ({exc})"), d)
 
 
-def wall_samples(wall, spacing: float) -> np.ndarray:
-    """(S, 3) points of a barycentric lattice on every triangle of ``wall``, with edges of at
-    most ``spacing`` / 2: a deterministic, even cover of the whole wall."""
-    c = wall.corners
-    longest = np.max(np.linalg.norm(c - np.roll(c, 1, axis=1), axis=2), axis=1)
-    divisions = np.maximum(np.ceil(2.0 * longest / spacing).astype(np.int64), 1)
-    out = []
-    for m in np.unique(divisions):
-        i, j = np.meshgrid(np.arange(m + 1), np.arange(m + 1), indexing="ij")
-        keep = i + j <= m
-        a, b = i[keep] / m, j[keep] / m
-        t = c[divisions == m]
-        out.append((t[:, None, 0] + a[None, :, None] * (t[:, None, 1] - t[:, None, 0])
-                    + b[None, :, None] * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3))
-    return np.concatenate(out)
-
-
 # A wall point this many boundary radii from every boundary centre lies in an opening of the
 # sphere layer about a radius wide (at 2 radii an internal sphere passes); a triangulation at the
 # target spacing leaves at most about 0.6 radii at overlap 0.5, a thinned sample about 1.2.
@@ -168,7 +151,7 @@ def check_coverage(container: Container, spheres: BoundarySpheres, spacing: floa
     lost, say) that internal spheres would fall into.
     """
     limit = _HOLE_RADII * float(np.max(spheres.radius))
-    gap, _ = cKDTree(spheres.points).query(wall_samples(container.wall, spacing), distance_upper_bound=2 * limit)
+    gap, _ = cKDTree(spheres.points).query(surface_samples(container.wall, spacing / 2.0).points, distance_upper_bound=2 * limit)
     worst = float(np.max(gap))
     if worst > limit:
         shown = f"{worst:.3g}" if np.isfinite(worst) else f"over {2 * limit:.3g}"

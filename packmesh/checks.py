@@ -1,6 +1,6 @@
-"""Checks that keep a wrong answer from being written: a part too thin for the spheres is
-refused before packing, and a finished packing must have every centre inside the container
-(by a second, independent inside test) and a physically possible density."""
+"""Checks that keep a wrong answer from being written: the engine does not start on a part too
+thin for the spheres, and a finished packing must have every centre inside the container (by a
+second, independent inside test) and a physically possible density."""
 
 from __future__ import annotations
 

@@ -66,14 +66,15 @@ def test_a_hole_in_the_boundary_layer_is_refused(cube):
     refused; the full layer passes, and the wall samples cover every face of the cube."""
     from dataclasses import replace
 
-    from packmesh.boundary import check_coverage, target_spacing, wall_samples
+    from packmesh.boundary import check_coverage, target_spacing
+    from packmesh.boundary_nodes import surface_samples
     from packmesh.errors import GeometryError
 
     r = estimate_radius(cube.volume, 1000)
     d = target_spacing(r, 0.5)
     b = make_boundary(cube, r, 0.5)
     assert check_coverage(cube, b, d) is b
-    samples = wall_samples(cube.wall, d)
+    samples = surface_samples(cube.wall, d / 2.0).points
     for axis in range(3):
         for side in (0.0, 1.0):
             on_face = np.abs(samples[:, axis] - side) < 1e-12
