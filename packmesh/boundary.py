@@ -151,7 +151,8 @@ def check_coverage(container: Container, spheres: BoundarySpheres, spacing: floa
     lost, say) that internal spheres would fall into.
     """
     limit = _HOLE_RADII * float(np.max(spheres.radius))
-    gap, _ = cKDTree(spheres.points).query(surface_samples(container.wall, spacing / 2.0).points, distance_upper_bound=2 * limit)
+    samples = surface_samples(container.wall, spacing / 2.0).points
+    gap, _ = cKDTree(spheres.points).query(samples, distance_upper_bound=2 * limit)
     worst = float(np.max(gap))
     if worst > limit:
         shown = f"{worst:.3g}" if np.isfinite(worst) else f"over {2 * limit:.3g}"
