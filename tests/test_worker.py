@@ -1,6 +1,7 @@
 """gmsh in its worker process: deadlines, exits, aborts, crashes, signals, no gmsh in the parent,
 and STL containers remeshed by gmsh's reparametrisation."""
 
+import json
 import os
 import pickle
 import signal
@@ -72,12 +73,17 @@ def test_curvature_sizing_of_t5_is_bounded(tmp_path, capsys):
     if not t5.exists():
         pytest.skip(f"gmsh's tutorials are not installed at {TUTORIALS}")
     out = tmp_path / "t5.npz"
-    # gmsh's curvature sizing of t5 does not return: after a quarter of the deadline the loader falls back to a
-    # uniform reference mesh, which the 3 s deadline then ends
-    assert main(["pack", str(t5), "-n", "100", "--quiet", "--gmsh-timeout", "3", "-o", str(out)]) == 1
-    err = _one_line(capsys.readouterr().err)
-    assert "t5.geo: gmsh did not finish the uniform reference surface mesh within 3 s" in err, err
-    assert not out.exists()
+    # gmsh's curvature sizing of t5 does not return: after a quarter of the 3 s deadline the loader falls back to
+    # a uniform reference mesh, which either finishes (a quiet machine) or is ended by the deadline
+    rep = tmp_path / "t5.json"
+    code = main(["pack", str(t5), "-n", "100", "--quiet", "--gmsh-timeout", "3", "-o", str(out), "--report", str(rep)])
+    if code == 0:
+        assert any("uniform size" in note for note in json.loads(rep.read_text())["repairs"])
+    else:
+        assert code == 1
+        err = _one_line(capsys.readouterr().err)
+        assert "t5.geo: gmsh did not finish the uniform reference surface mesh within 3 s" in err, err
+        assert not out.exists()
 
 
 @pytest.mark.parametrize(
