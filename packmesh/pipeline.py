@@ -191,7 +191,8 @@ class _Clock:
 
 
 # EngineResult fields that the report carries as they are
-_ENGINE_ENTRIES = ("iterations", "phase_iterations", "shrink_steps", "wall_returns", "neighbour_rebuilds", "moved")
+_ENGINE_ENTRIES = ("iterations", "phase_iterations", "stage_iterations", "shrink_steps", "wall_returns",
+                   "neighbour_rebuilds", "moved")
 
 
 def envelope(

@@ -163,3 +163,16 @@ def test_packed_bed_wall_small(tmp_path, capsys):
     assert (tmp_path / "packed_bed_wall.json").exists()
     assert (tmp_path / "packed_bed_wall.png").read_bytes()[:4] == b"\x89PNG"
     assert "Benyahia & O'Neill" in capsys.readouterr().out
+
+
+def test_iterations_stages_add_up_and_a_change_is_compared(capsys):
+    out = _example("iterations.py")["main"](["-n", "300", "--seeds", "0", "--against", "fire_beta=0.2"])
+    stages = ("compressed", "from above", "bisection", "after moves", "finish")
+    for row in out["rows"] + out["against_rows"]:
+        assert row["pre-expansion"] + sum(row[s] for s in stages) == row["iterations"]
+        assert row["compressed"] > 0 and 0.5 < row["packing_density"] < 0.64
+    # the same seeds with another shrink factor: other packings, compared in the same command
+    assert out["against"] == {"fire_beta": 0.2}
+    assert [r["iterations"] for r in out["rows"]] != [r["iterations"] for r in out["against_rows"]]
+    table = capsys.readouterr().out
+    assert "| mean ± std |" in table and "| mean_coordination |" in table

@@ -103,3 +103,7 @@ def test_every_member_of_a_two_storey_tower_jams(tmp_path, seed):
     assert min(m["mean_coordination"] for m in members) > 4.3
     assert rep["mean_coordination"] > 4.6 and rep["rattler_fraction"] < 0.2
     assert rep["fill_distance"] < 1.1
+    # the stages of the jam partition the shrinking's iterations, and the moves have their own
+    stages = rep["stage_iterations"]
+    assert sum(stages.values()) == rep["phase_iterations"]["shrinking"]
+    assert (rep["moved"] > 0) == (stages.get("after moves", 0) > 0)

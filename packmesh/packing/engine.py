@@ -63,6 +63,8 @@ class EngineResult:
     scale: float = 0.0
     #: (n,) the final relative sizes ``shape * field(x)`` (ones for equal spheres)
     target: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    #: the shrinking's iterations per stage of a "fire" jam (:data:`~packmesh.packing.run.STAGES`)
+    stage_iterations: dict[str, int] = dataclasses.field(default_factory=dict)
 
 
 def _phi0_scale(phi0: float, region_volume: float, r: np.ndarray) -> float:
@@ -168,6 +170,8 @@ def relax_and_shrink(
     t_expanded = time.perf_counter()
     run.phase = "shrinking"
     molr, shrinks = strategy.jam(system, run, _GIVE_UP * s_target)
+    if run.stage:
+        run.stage = "finish"
     molr = finish(system, run, guard, strategy, molr)
     if progress is not None:
         progress(run.phase, run.iterations, molr, system.density(region_volume))
@@ -188,6 +192,7 @@ def relax_and_shrink(
         neighbour_rebuilds=system.lists.rebuilds,
         history=run.history,
         moved=getattr(strategy, "moved", 0),
+        stage_iterations=run.stage_iterations,
         scale=state.scale,
         target=state.target[back],
     )

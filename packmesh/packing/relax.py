@@ -252,6 +252,8 @@ class FireJam:
         self.reset(system)
         while True:
             start = run.iterations
+            if not self.moved:
+                run.stage = "compressed" if steps == 0 else "from above" if bracket.lo is None else "bisection"
             molr = self.relax(system, run, p.max_relax_per_shrink)
             capped = run.iterations - start >= p.max_relax_per_shrink
             if run.exhausted or system.state.scale < s_min:
@@ -269,6 +271,7 @@ class FireJam:
                 new = bracket.unjammed()
                 if new is None:
                     if molr < p.molr_tol and self._move(system):
+                        run.stage = "after moves"
                         bracket = _Bracket(p.fire_bracket)
                         self.reset(system)
                         continue

@@ -49,6 +49,14 @@ class WallGuard:
         safe[:] = system.X
 
 
+# The stages of a "fire" jam whose iterations the report counts apart: the first relaxation,
+# at the pre-expansion's end; the shrink steps from above; the bisection of the jamming radius
+# once a step has overshot; everything after the first round of moves (the relaxation of the
+# moved spheres and the jams that follow); the finish (a size field's radii set at the final
+# centres and settled).
+STAGES = ("compressed", "from above", "bisection", "after moves", "finish")
+
+
 class Run:
     """Iteration counts per phase, the cap on the whole run, the history and progress
     reports, and the wall guard (run every ``guard.every`` iterations)."""
@@ -66,6 +74,9 @@ class Run:
         self.progress = progress
         self.iterations = 0
         self.phase_iterations: dict[str, int] = {}
+        #: iterations per stage of the jamming (see :data:`STAGES`), where the strategy names them
+        self.stage_iterations: dict[str, int] = {}
+        self.stage = ""
         self.history: list[tuple[int, float, float]] = []
         self.phase = ""
 
@@ -76,6 +87,8 @@ class Run:
         before = self.iterations
         self.iterations += steps
         self.phase_iterations[self.phase] = self.phase_iterations.get(self.phase, 0) + steps
+        if self.stage:
+            self.stage_iterations[self.stage] = self.stage_iterations.get(self.stage, 0) + steps
         if self.guard is not None and self.iterations // self.guard.every > before // self.guard.every:
             self.guard.check(system)
         if self.iterations // 50 > before // 50:
