@@ -14,10 +14,12 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from . import gmsh_adapter, surface, worker
 from .errors import GeometryError, GmshTimeoutError, InputError
+from .packing.neighbours import JIT
 
 # Reference-mesh resolution: elements per 2*pi of curvature, and the coarsest size as a
 # fraction of the bounding-box diagonal. 48 per turn keeps the faceting error of curved walls
@@ -148,6 +150,31 @@ def _generic_rotation() -> np.ndarray:
 _ROTATION = _generic_rotation()
 
 
+@nb.njit(**JIT)
+def _winding_numbers(p, start, count, cell_tris, ea, eb, ec, etie, esign, sign, weight, pa, pb, pc):
+    """(P,) int32 sum of the crossing weights above each of the (P, 3) rotated points ``p``, given
+    each point's candidate range (``start``, ``count``) in ``cell_tris``: the arithmetic of
+    :meth:`_RayLocator._crossings` one candidate at a time, without its (pairs,) temporaries."""
+    out = np.zeros(len(p), dtype=np.int32)
+    for i in range(len(p)):
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        total = 0.0
+        for j in range(start[i], start[i] + count[i]):
+            t = cell_tris[j]
+            hit = True
+            for k in range(3):
+                val = ea[t, k] * x + eb[t, k] * y + ec[t, k]
+                if val == 0.0:
+                    val = etie[t, k]
+                if not val * esign[t, k] * sign[t] > 0:
+                    hit = False
+                    break
+            if hit and pa[t] * x + pb[t] * y + pc[t] > z:
+                total += weight[t]
+        out[i] = np.int32(total)
+    return out
+
+
 class _RayLocator:
     """Counts signed crossings of rays with a triangulation, vectorised over points.
 
@@ -219,7 +246,7 @@ class _RayLocator:
     def _cell_index(self, xy: np.ndarray) -> np.ndarray:
         return np.clip(((xy - self.origin) / self.cell).astype(np.int64), 0, self.ncell - 1)
 
-    def winding(self, points: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
+    def winding(self, points: np.ndarray) -> np.ndarray:
         """(M,) int32 winding number of every point of the (M, 3) array."""
         out = np.zeros(len(points), dtype=np.int32)
         points = points @ _ROTATION.T
@@ -231,19 +258,10 @@ class _RayLocator:
         ci = self._cell_index(xy[idx])
         cid = ci[:, 0] * self.ncell + ci[:, 1]
         start = self.cell_start[cid]
-        count = self.cell_start[cid + 1] - start
-        # chunks of points whose candidate pairs fit in about ``chunk``
-        cum = np.cumsum(count)
-        cuts = np.searchsorted(cum, np.arange(chunk, cum[-1], chunk), side="right")
-        edges = np.unique(np.concatenate([[0], cuts, [len(idx)]]))
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            out[idx[lo:hi]] = self._winding_chunk(points[idx[lo:hi]], start[lo:hi], count[lo:hi])
+        out[idx] = _winding_numbers(
+            np.ascontiguousarray(points[idx]), start, self.cell_start[cid + 1] - start, self.cell_tris,
+            self.ea, self.eb, self.ec, self.etie, self.esign, self.sign, self.weight, self.pa, self.pb, self.pc)
         return out
-
-    def _winding_chunk(self, p: np.ndarray, start: np.ndarray, count: np.ndarray) -> np.ndarray:
-        pi, zc, w = self._crossings(p[:, :2], start, count)
-        above = zc > p[pi, 2]
-        return np.bincount(pi[above], weights=w[above], minlength=len(p)).astype(np.int32)
 
     def _crossings(self, xy: np.ndarray, start: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, ...]:
         """Where the vertical lines through the (P, 2) rotated points ``xy`` cross the wall:
