@@ -452,7 +452,7 @@ def _finish(container: Container, plan: SizePlan, walls: BoundarySpheres, rng: n
     clock.lap("", {k: round(v, 4) for k, v in result.phase_seconds.items()})
     x, r = result.positions, result.radius
     z, measured = _measure(container, walls, lattice, v_env, x, r, params.contact_tol)
-    measured.update(metrics.members_report(container, lattice, free, x, r, z, walls.points))
+    measured.update(metrics.members_report(container, lattice, free, x, r, z, walls.points, walls.radius))
     checks.check_result(container, x, measured["packing_density"], plan.phi_increase)
     scale, target = _targets(plan, result, shape)
     sized = _size_report(plan, scale, x, r, target, walls) if plan.size_spec or plan.psd_spec else {}

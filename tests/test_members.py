@@ -103,3 +103,23 @@ def test_every_member_of_a_two_storey_tower_jams(tmp_path, seed):
     assert min(m["mean_coordination"] for m in members) > 4.3
     assert rep["mean_coordination"] > 4.6 and rep["rattler_fraction"] < 0.2
     assert rep["fill_distance"] < 1.1
+
+
+@pytest.mark.parametrize("radius", [0.02, 0.05, 2.0])
+def test_fill_distance_measured_outside_the_spheres_keeps_every_maximum(radius):
+    # lattice points inside a node's sphere are skipped where a farther point decides the
+    # maximum (the small radii), and measured where none does (2.0 covers everything): the
+    # maximum over the whole set and over each member is the full measurement's, exactly
+    from packmesh.metrics.members import _lattice_fill
+    from packmesh.metrics.spheres import covered
+
+    rng = np.random.default_rng(3)
+    points, nodes = rng.random((20000, 3)), rng.random((300, 3))
+    label = (3 * points[:, 0]).astype(np.intp)
+    near = covered(points, nodes, np.full(len(nodes), radius))
+    full = fill_distance(points, nodes)
+    whole = _lattice_fill(points, nodes, near, radius)
+    assert whole.max() == full.max()
+    per = _lattice_fill(points, nodes, near, radius, label)
+    assert [per[label == m].max() for m in range(3)] == [full[label == m].max() for m in range(3)]
+    assert (0.0 < near.mean() < 1.0) if radius < 1.0 else near.all()

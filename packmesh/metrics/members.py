@@ -17,6 +17,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from .spheres import covered
+
 # A leftover of the opening is a member of its own only if it holds a ball of at least this
 # fraction of the opening radius: a slab of half-thickness just under t does, the rounded-off
 # edges (0.29 t) and corners (0.42 t) of a block do not.
@@ -171,9 +173,28 @@ def volume_parts(container) -> list | None:
             for v in container.volumes]
 
 
+def _lattice_fill(points: np.ndarray, nodes: np.ndarray, near: np.ndarray, bound: float,
+                  label: np.ndarray | None = None) -> np.ndarray:
+    """(K,) :func:`fill_distance` of the (K, 3) ``points`` where it can be a maximum: a point of
+    ``near`` (K,) bool lies within ``bound`` of a node, so where another point of its region
+    (the whole set, or each member of ``label`` (K,)) is farther than ``bound`` it cannot be the
+    region's farthest and gets -inf; the others are measured. The maximum over every region is
+    :func:`fill_distance`'s, exactly (the distances measured are the same numbers)."""
+    h = np.full(len(points), -np.inf)
+    far = ~near
+    h[far] = fill_distance(points[far], nodes)
+    regions = [np.ones(len(points), dtype=bool)] if label is None else [label == m for m in np.unique(label)]
+    for region in regions:
+        # a margin over the bound: the sphere test and the tree's distance round differently
+        if not np.max(h[region], initial=-np.inf) > bound * (1.0 + 1e-9):
+            todo = region & near
+            h[todo] = fill_distance(points[todo], nodes)
+    return h
+
+
 def members_report(
     container, lattice, free: np.ndarray, centres: np.ndarray, radius: np.ndarray, coordination: np.ndarray,
-    boundary_points: np.ndarray,
+    boundary_points: np.ndarray, boundary_radius: np.ndarray | None = None,
 ) -> dict:
     """The report entries of the members (see :func:`member_table`): ``members`` (a list, only
     where there are two or more) and ``fill_distance``, the largest distance from a lattice
@@ -185,14 +206,23 @@ def members_report(
             points not covered by a boundary sphere.
         centres, radius, coordination: (n, 3), (n,), (n,) the internal spheres.
         boundary_points: (m, 3) the boundary nodes.
+        boundary_radius: (m,) their spheres' radii, where ``free`` says which points they cover
+            (None: ``free`` is not used for the fill distance).
     """
     nodes = np.concatenate([centres, boundary_points])
     spacing = 2.0 * float(np.mean(radius))
-    h = fill_distance(lattice.points, nodes)
-    out: dict = {"fill_distance": float(h.max() / spacing)}
+    # a lattice point inside a sphere is no farther than its radius from a node: only the
+    # points outside every sphere can be the farthest
+    near = covered(lattice.points, centres, radius)
+    bound = float(np.max(radius))
+    if boundary_radius is not None and len(boundary_radius):
+        near |= ~free
+        bound = max(bound, float(np.max(boundary_radius)))
     label = point_members(np.concatenate([lattice.points, centres]), container, volume_parts(container),
                           spacing=spacing)
     k = len(lattice.points)
+    h = _lattice_fill(lattice.points, nodes, near, bound, label[:k] if label.max() > 0 else None)
+    out: dict = {"fill_distance": float(h.max() / spacing)}
     if label.max() > 0:
         out["members"] = member_table(label[:k], label[k:], free, lattice.weight, lattice.points, radius,
                                       coordination, nodes, spacing, h)
