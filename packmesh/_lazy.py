@@ -27,3 +27,14 @@ def attributes(package: str, table: dict[str, tuple[str, str]]) -> tuple[Callabl
         return sorted({*namespace, *table})
 
     return getattr_, dir_
+
+
+class Module:
+    """A module imported on its first attribute access: ``meshio = Module("meshio")`` at the top of
+    a file costs nothing until a writer uses it."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+
+    def __getattr__(self, attribute: str) -> object:
+        return getattr(importlib.import_module(self._name), attribute)

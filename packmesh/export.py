@@ -16,11 +16,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import meshio
 import numpy as np
 
-from . import files, packing_file
+from . import _lazy, files, packing_file
 from .errors import InputError, OutputError
+
+# meshio loads on the first write of a format it writes (its import costs a tenth of a second)
+meshio = _lazy.Module("meshio")
 
 FIELDS = ("points", "radius", "kind", "normal", "surface_tag", "physical_tag")
 # Per-node arrays a cloud may carry besides ``FIELDS``: the target sphere diameter at each node

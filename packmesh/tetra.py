@@ -15,11 +15,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import meshio
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import export, geometry, gmsh_adapter, node_relax
+from . import _lazy, export, geometry, gmsh_adapter, node_relax
 from .errors import GeometryError, GmshTimeoutError, InputError
 from .tet_quality import (
     REPAIR_ANGLE,
@@ -30,6 +29,9 @@ from .tet_quality import (
     repair_slivers,
     tet_volumes,
 )
+
+# meshio loads on the first write of a format it writes (its import costs a tenth of a second)
+meshio = _lazy.Module("meshio")
 
 # Points closer than this fraction of the bounding-box diagonal count as duplicates.
 _DUPLICATE_TOL = 1e-9
