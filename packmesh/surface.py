@@ -64,12 +64,28 @@ def merge_close_vertices(vertices: np.ndarray, triangles: np.ndarray, tol: float
     return vertices[used], inverse.reshape(-1, 3).astype(np.int64), int(removed)
 
 
+def row_keys(rows: np.ndarray, base: int) -> np.ndarray | None:
+    """(k,) one int64 per row of the (k, c) non-negative integer ``rows`` (entries below ``base``)
+    in the rows' lexicographic order, so that ``np.unique`` of the keys sorts as ``np.unique(rows,
+    axis=0)`` does, at the cost of a sort of numbers instead of records; None where base**c does
+    not fit in an int64."""
+    base = max(int(base), 1)
+    if base ** rows.shape[1] >= 2**63:
+        return None
+    key = np.zeros(len(rows), dtype=np.int64)
+    for column in rows.T:
+        key = key * base + column
+    return key
+
+
 def _edges(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Directed half-edges of the (T, 3) triangles: (3T, 2) vertex pairs, (3T,) owner triangle,
     (3T,) undirected edge id."""
     half = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     owner = np.repeat(np.arange(len(triangles)), 3)
-    _, edge_id = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True)
+    ends = np.sort(half, axis=1)
+    key = row_keys(ends, int(triangles.max(initial=0)) + 1)
+    _, edge_id = np.unique(ends, axis=0, return_inverse=True) if key is None else np.unique(key, return_inverse=True)
     return half, owner, edge_id.reshape(-1)
 
 
@@ -93,8 +109,12 @@ def _fan_components(triangles: np.ndarray, half: np.ndarray, owner: np.ndarray, 
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * t, 3 * t))
     _, label = connected_components(graph, directed=False)
     vertex = triangles.reshape(-1)
-    pairs = np.unique(np.stack([vertex, label], axis=1), axis=0)
-    return np.bincount(pairs[:, 0], minlength=n_vertices)
+    # one (vertex, fan) pair per distinct fan at each vertex
+    pairs = np.stack([vertex, label], axis=1).astype(np.int64)
+    base = int(pairs.max(initial=0)) + 1
+    key = row_keys(pairs, base)
+    fan_vertex = np.unique(pairs, axis=0)[:, 0] if key is None else np.unique(key) // base
+    return np.bincount(fan_vertex, minlength=n_vertices)
 
 
 def _orient_shells(triangles: np.ndarray, half: np.ndarray, owner: np.ndarray, edge_id: np.ndarray,
@@ -433,7 +453,9 @@ def validate(vertices: np.ndarray, triangles: np.ndarray, surface: np.ndarray | 
         repairs.append(f"removed {_plural(int(degenerate.sum()), 'degenerate triangle')}")
     if len(triangles) == 0:
         raise GeometryError(f"{where}: no closed volume (every triangle is degenerate)")
-    _, first = np.unique(np.sort(triangles, axis=1), axis=0, return_index=True)
+    corners = np.sort(triangles, axis=1)
+    key = row_keys(corners, len(vertices))
+    _, first = np.unique(corners, axis=0, return_index=True) if key is None else np.unique(key, return_index=True)
     if len(first) < len(triangles):
         keep = np.sort(first)
         repairs.append(f"removed {_plural(len(triangles) - len(keep), 'duplicated triangle')} "

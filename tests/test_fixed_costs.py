@@ -64,3 +64,17 @@ def test_the_compiled_inside_test_counts_the_same_crossings():
     winding = locator.winding(points)
     assert np.array_equal(winding, _winding_from_pairs(locator, points))
     assert 0.1 < np.mean(winding > 0) < 0.9
+
+
+def test_row_keys_sort_and_group_as_the_rows_do():
+    # np.unique of the keys: the same first indices and inverse as np.unique of the rows
+    from packmesh.surface import row_keys
+
+    rng = np.random.default_rng(2)
+    for columns, base in ((2, 50), (3, 20), (2, 3_000_000_000)):
+        rows = rng.integers(0, base, size=(5000, columns))
+        rows[::7] = rows[1::7][: len(rows[::7])]  # repeated rows
+        _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        _, key_first, key_inverse = np.unique(row_keys(rows, base), return_index=True, return_inverse=True)
+        assert np.array_equal(first, key_first) and np.array_equal(inverse.reshape(-1), key_inverse)
+    assert row_keys(np.zeros((3, 3), np.int64), 3_000_000) is None  # base**3 beyond int64
