@@ -120,12 +120,14 @@ def child(source: str, n: int, seed: int, out: str) -> None:
     from packmesh import worker
 
     rows = _Rows()
+    rows.add("interpreter start (and this script's imports)", start)
     w = worker.shared()
     w.start()
+    rows.add("worker start (parent)", time.process_time() - start)
     t = time.process_time()
     _wait_idle(w.proc.pid)
     rows.add("worker start (worker: Python, NumPy, gmsh)", _proc_cpu(w.proc.pid))
-    rows.add("worker start (parent)", time.process_time() - t + (t - start))
+    rows.add("measuring: waiting for the worker to idle", time.process_time() - t)
     t = time.process_time()
     import packmesh.pipeline as pipeline
     from packmesh import boundary, checks, geometry, gmsh_adapter, metrics, surface
@@ -245,7 +247,8 @@ def measure(geometry: Path, n: int, seed: int, folder: Path) -> None:
     alone = json.loads(gmsh_out.strip().splitlines()[-1])
     rows = dict(data["cpu"])
     counted = sum(rows.values())
-    rows["other (interpreter start, exit, the rest)"] = cpu - counted
+    rows["interpreter exit (worker stopped, modules freed)"] = cpu - data["worker_total"] - data["parent_total"]
+    rows["other (the rest of the parent)"] = data["parent_total"] + data["worker_total"] - counted
     print(f"\n{geometry.name}, n = {n}, seed {seed}: {data['n_boundary']} boundary spheres, "
           f"process {cpu:.2f} s CPU ({data['parent_total']:.2f} parent, {data['worker_total']:.2f} gmsh worker), "
           f"{wall:.2f} s wall")

@@ -120,6 +120,14 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-300)
 
 
+def physical_tags(surface_physical: dict[int, int], surface: np.ndarray) -> np.ndarray:
+    """(m,) int32 physical group of each of the (m,) surface tags, -1 where none (looked up once
+    per distinct tag)."""
+    tags, inverse = np.unique(np.asarray(surface, dtype=np.int64), return_inverse=True)
+    table = np.array([surface_physical.get(int(s), -1) for s in tags], dtype=np.int32)
+    return table[inverse.reshape(-1)]
+
+
 def _node_surfaces(n_nodes: int, triangles: np.ndarray, tri_surface: np.ndarray) -> np.ndarray:
     tags = np.full(n_nodes, np.iinfo(np.int32).max, dtype=np.int64)
     np.minimum.at(tags, triangles.ravel(), np.repeat(tri_surface.astype(np.int64), 3))
@@ -301,7 +309,7 @@ def _meshed_boundary(container: Container, radius: Radius, d: Radius, reparametr
     mesh = gmsh_adapter.SurfaceMesh(clean.vertices, clean.triangles, clean.surface)
     tris = mesh.triangles
     surface = _node_surfaces(len(mesh.nodes), tris, mesh.triangle_surface)
-    physical = np.array([container.surface_physical.get(int(s), -1) for s in surface], dtype=np.int32)
+    physical = physical_tags(container.surface_physical, surface)
     return BoundarySpheres(
         points=mesh.nodes,
         radius=at(radius, mesh.nodes),
@@ -376,7 +384,7 @@ def sample_surface(container: Container, radius: Radius, spacing: Radius, rng: n
                 break
             delta = delta / ratio
     nrm = nrm[keep] / np.maximum(np.linalg.norm(nrm[keep], axis=1, keepdims=True), 1e-300)
-    physical = np.array([container.surface_physical.get(int(s), -1) for s in tag[keep]], dtype=np.int32)
+    physical = physical_tags(container.surface_physical, tag[keep])
     return BoundarySpheres(
         points=pts[keep],
         radius=at(radius, pts[keep]),

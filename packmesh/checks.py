@@ -184,10 +184,10 @@ _SECOND_VIEW = _rotation_x(1.4) @ np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0
 def independent_inside(container, points: np.ndarray) -> np.ndarray:
     """(M,) bool: crossing parity of rays in a second direction, independent of the winding
     number the container's own test counts (they agree for a validated wall off the wall)."""
-    from .geometry import _RayLocator
+    from .geometry import _RayLocator, rotate
 
-    locator = _RayLocator(container.wall.vertices @ _SECOND_VIEW.T, container.wall.triangles, signed=False)
-    return locator.winding(np.asarray(points, float).reshape(-1, 3) @ _SECOND_VIEW.T) % 2 == 1
+    locator = _RayLocator(rotate(container.wall.vertices, _SECOND_VIEW), container.wall.triangles, signed=False)
+    return locator.winding(rotate(np.asarray(points, float).reshape(-1, 3), _SECOND_VIEW)) % 2 == 1
 
 
 def check_result(container, centres: np.ndarray, density: float, increase: float = 0.0) -> None:

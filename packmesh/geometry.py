@@ -150,6 +150,12 @@ def _generic_rotation() -> np.ndarray:
 _ROTATION = _generic_rotation()
 
 
+def rotate(points: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """(M, 3) the (M, 3) ``points`` turned by the (3, 3) ``rotation`` (``points @ rotation.T``),
+    summed in plain loops: BLAS's threads cost more than the product itself at three columns."""
+    return np.einsum("ij,kj->ik", points, rotation)
+
+
 @nb.njit(**JIT)
 def _winding_numbers(p, start, count, cell_tris, ea, eb, ec, etie, esign, sign, weight, pa, pb, pc):
     """(P,) int32 sum of the crossing weights above each of the (P, 3) rotated points ``p``, given
@@ -175,6 +181,23 @@ def _winding_numbers(p, start, count, cell_tris, ea, eb, ec, etie, esign, sign, 
     return out
 
 
+@nb.njit(**JIT)
+def _column_inside(first, key, weight, z_key):
+    """(C, Z) bool: whether the weight of a column's crossings above each lattice height is
+    positive (an inside point). Column c's crossings are ``first[c]:first[c + 1]`` of ``key`` and
+    ``weight``; a point's key is its column plus ``z_key`` (Z,), on the crossings' scale."""
+    out = np.zeros((len(first) - 1, len(z_key)), dtype=np.bool_)
+    for c in range(len(first) - 1):
+        for m in range(len(z_key)):
+            point = c + z_key[m]
+            total = 0.0
+            for i in range(first[c], first[c + 1]):
+                if key[i] > point:
+                    total += weight[i]
+            out[c, m] = total > 0.5
+    return out
+
+
 class _RayLocator:
     """Counts signed crossings of rays with a triangulation, vectorised over points.
 
@@ -184,7 +207,7 @@ class _RayLocator:
     """
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray, signed: bool = True):
-        vertices = vertices @ _ROTATION.T
+        vertices = rotate(vertices, _ROTATION)
         c = vertices[triangles]
         area2 = (c[:, 1, 0] - c[:, 0, 0]) * (c[:, 2, 1] - c[:, 0, 1]) - (c[:, 1, 1] - c[:, 0, 1]) * (
             c[:, 2, 0] - c[:, 0, 0]
@@ -249,7 +272,7 @@ class _RayLocator:
     def winding(self, points: np.ndarray) -> np.ndarray:
         """(M,) int32 winding number of every point of the (M, 3) array."""
         out = np.zeros(len(points), dtype=np.int32)
-        points = points @ _ROTATION.T
+        points = rotate(points, _ROTATION)
         xy = points[:, :2]
         inside_box = np.all((xy >= self.origin) & (xy <= self.origin + self.cell * self.ncell), axis=1)
         idx = np.flatnonzero(inside_box)
@@ -300,21 +323,16 @@ class _RayLocator:
         cid = cid[:, 0] * self.ncell + cid[:, 1]
         start = self.cell_start[cid]
         col, zc, w = self._crossings(xy, start, self.cell_start[cid + 1] - start)
-        # sort the crossings by (column, height) under one float key; a point's key falls
-        # between its column's crossings below and above it
+        # the crossings and the points of a column under one float key, column + height share
         z0, zspan = lo[2] - h, (hi[2] - lo[2]) + 2.0 * h
         key = col + 0.5 * (zc - z0) / zspan
-        order = np.argsort(key, kind="stable")
-        key, cum = key[order], np.concatenate([[0.0], np.cumsum(w[order])])
+        order = np.argsort(col, kind="stable")
+        first = np.concatenate([[0], np.cumsum(np.bincount(col, minlength=len(xy)))])
+        keep = _column_inside(first, key[order], w[order], 0.5 * (axes[2] - z0) / zspan).reshape(-1)
         nz = len(axes[2])
-        pcol = np.repeat(np.arange(len(xy)), nz)
-        pz = np.tile(axes[2], len(xy))
-        below = np.searchsorted(key, pcol + 0.5 * (pz - z0) / zspan, side="right")
-        column_end = np.searchsorted(key, np.arange(len(xy)) + 1.0, side="left")
-        winding = cum[column_end[pcol]] - cum[below]
-        keep = winding > 0.5
-        pts = np.column_stack([xy[pcol[keep]], pz[keep]])
-        return pts @ _ROTATION
+        at = np.flatnonzero(keep)
+        pts = np.column_stack([xy[at // nz], axes[2][at % nz]])
+        return rotate(pts, _ROTATION.T)
 
 def _select_volumes(info: gmsh_adapter.ModelInfo, volumes, physical, where: str) -> tuple[int, ...]:
     if not info.volumes:

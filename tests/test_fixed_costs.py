@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from packmesh import geometry
-from packmesh.geometry import _ROTATION
+from packmesh.geometry import _ROTATION, rotate
 
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
 
@@ -37,7 +37,7 @@ def test_the_pipeline_imports_neither_gmsh_nor_the_writers_it_does_not_use():
 def _winding_from_pairs(locator, points):
     """The winding numbers from the (pairs,) crossings of every point and candidate triangle."""
     out = np.zeros(len(points), dtype=np.int32)
-    p = points @ _ROTATION.T
+    p = rotate(points, _ROTATION)
     inside = np.all((p[:, :2] >= locator.origin) & (p[:, :2] <= locator.origin + locator.cell * locator.ncell), axis=1)
     idx = np.flatnonzero(inside)
     ci = locator._cell_index(p[idx, :2])
@@ -78,3 +78,11 @@ def test_row_keys_sort_and_group_as_the_rows_do():
         _, key_first, key_inverse = np.unique(row_keys(rows, base), return_index=True, return_inverse=True)
         assert np.array_equal(first, key_first) and np.array_equal(inverse.reshape(-1), key_inverse)
     assert row_keys(np.zeros((3, 3), np.int64), 3_000_000) is None  # base**3 beyond int64
+
+
+def test_physical_tags_are_the_lookup_of_each_surface():
+    from packmesh.boundary import physical_tags
+
+    surface = np.random.default_rng(0).integers(0, 9, size=500).astype(np.int32)
+    mapping = {1: 10, 4: 40, 8: 80}
+    assert physical_tags(mapping, surface).tolist() == [mapping.get(int(s), -1) for s in surface]
