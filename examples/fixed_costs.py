@@ -14,6 +14,9 @@ Baselines in the same command: ``python -c pass`` (the interpreter), the worker'
 (``python -S -c "import numpy, gmsh"``), and gmsh alone meshing the same surfaces at the size of
 packmesh's last boundary mesh (``gmsh.model.mesh.generate(2)``, and its whole process).
 
+The subprocesses inherit the environment: ``PYTHONPATH=<another checkout>`` measures that
+version of packmesh with the same rows (a before / after in two commands).
+
 With ``--keep DIR`` the outputs stay in DIR (``<geometry>.npz``, ``<geometry>.json``): the same
 seed gives the same ``.npz`` and the same report numbers, apart from the timings.
 """
