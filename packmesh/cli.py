@@ -114,6 +114,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iterations", type=_positive_int, default=PackingParameters.max_iterations,
                    help="stop after this many relaxation iterations (default %(default)s)")
     _add_gmsh_options(p)
+    p.add_argument("--threads", type=_positive_int, metavar="N",
+                   help="the most threads the packing engine uses (default: $PACKMESH_THREADS, else every core); "
+                        "the packing is the same for any count")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--keep-unconverged", action="store_true",
                    help="write the outputs of a run that did not converge (exit 3 all the same)")
@@ -277,6 +280,7 @@ def _cmd_pack(args: argparse.Namespace) -> int:
             params=PackingParameters(method=args.method, max_iterations=args.max_iterations, molr_scope=args.molr),
             progress=progress,
             boundary_nodes=args.boundary_nodes,
+            threads=args.threads,
         )
     finally:
         if progress is not None:

@@ -17,6 +17,7 @@ from .boundary import BoundarySpheres
 from .errors import GeometryError, InputError, ResourceError
 from .geometry import Container
 from .packing import PackingParameters, estimate_radius, relax_and_shrink
+from .packing import threads as packing_threads
 from .packing.neighbours import cell_order
 from .sizing import SizePlan
 
@@ -350,23 +351,23 @@ def pack(
     progress: Callable[[str, int, float, float], None] | None = None,
     boundary_nodes: str | None = None,
     wall: str = "spheres",
+    threads: int | None = None,
 ) -> Packing:
     """Fill a container with n randomly close-packed spheres (or spheres of ``radius``, or of
     the sizes ``size`` and ``psd`` give).
 
-    ``geometry_source`` is a file path (any format :func:`packmesh.geometry.load` reads) or
-    a loaded :class:`~packmesh.geometry.Container`. ``size``: the local sphere diameter, a
-    number, a spec text (see :func:`packmesh.sizes.parse_size`), a callable (m, 3) -> (m,) or
-    a SizeField; ``psd``: a size distribution, a spec text or a SizeDistribution. With n the
-    sizes give the shape and n the scale; without n they are absolute and n is estimated (the
-    report carries it and the final scale). With both, a sphere's diameter is
-    ``s * xi * size(x)``, xi drawn from ``psd`` over its median. Every random choice flows from
-    one ``numpy.random.Generator`` seeded with ``seed``. ``method`` ("fire" or "paper")
-    overrides ``params.method`` when given. ``progress(phase, iteration, molr, density)`` is
-    called now and then during long phases. ``trust_script`` skips the ``.geo`` safety check;
-    each gmsh call may take ``gmsh_timeout`` seconds (None: :data:`packmesh.worker.DEFAULT_TIMEOUT`).
-    ``boundary_nodes``: the written node set's boundary nodes, see :func:`_node_choice` (the
-    packing and its report's sphere numbers are the same whatever the choice).
+    ``geometry_source`` is a file path (any format :func:`packmesh.geometry.load` reads) or a loaded
+    :class:`~packmesh.geometry.Container`. ``size``: the local sphere diameter, a number, a spec text
+    (see :func:`packmesh.sizes.parse_size`), a callable (m, 3) -> (m,) or a SizeField; ``psd``: a size distribution,
+    a spec text or a SizeDistribution. With n the sizes give the shape and n the scale; without n they are absolute
+    and n is estimated (the report carries it and the final scale). With both, a sphere's diameter is
+    ``s * xi * size(x)``, xi drawn from ``psd`` over its median. Every random choice flows from one
+    ``numpy.random.Generator`` seeded with ``seed``. ``method`` ("fire" or "paper") overrides ``params.method`` when
+    given. ``progress(phase, iteration, molr, density)`` is called now and then during long phases. ``trust_script``
+    skips the ``.geo`` safety check; each gmsh call may take ``gmsh_timeout`` seconds (None:
+    :data:`packmesh.worker.DEFAULT_TIMEOUT`). ``boundary_nodes``: the written node set's boundary nodes, see
+    :func:`_node_choice` (the packing and its report's sphere numbers are the same whatever the choice).
+    ``threads``: the most threads the engine uses (:func:`packmesh.packing.threads.maximum`).
 
     ``periodic`` (three edge lengths, or "LX,LY,LZ") packs the periodic box [0, L) instead of a
     container (:func:`packmesh.periodic.pack_box`; give no geometry, size, volumes or physical
@@ -382,11 +383,11 @@ def pack(
         if wall != "spheres":
             raise InputError("a periodic box has no wall: give no wall with periodic")
         return _pack_periodic(geometry_source, n, radius, size, psd, periodic, seed, method, volumes, physical,
-                              params, progress)
+                              packing_threads.within(params, threads), progress)
     if geometry_source is None:
         raise InputError("give a geometry file (or a periodic box)")
     clock = _Clock()
-    params = params or PackingParameters()
+    params = packing_threads.within(params, threads)  # a bad thread count is refused before any work
     if method is not None:
         params = replace(params, method=method)
     boundary_mod.check_overlap(overlap)  # before any work

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from . import threads
 from .neighbours import wrap
 from .params import PackingParameters, growth_factor
 from .relax import STRATEGIES, FireJam, Relaxation, paper_relax, trim_scale
@@ -164,11 +165,12 @@ def relax_and_shrink(
         strategy = STRATEGIES[p.method](system)
 
     t_start = time.perf_counter()
-    s_target = pre_expand(system, run, region_volume)
-    t_expanded = time.perf_counter()
-    run.phase = "shrinking"
-    molr, shrinks = strategy.jam(system, run, _GIVE_UP * s_target)
-    molr = finish(system, run, guard, strategy, molr)
+    with threads.running(n, p.threads):
+        s_target = pre_expand(system, run, region_volume)
+        t_expanded = time.perf_counter()
+        run.phase = "shrinking"
+        molr, shrinks = strategy.jam(system, run, _GIVE_UP * s_target)
+        molr = finish(system, run, guard, strategy, molr)
     if progress is not None:
         progress(run.phase, run.iterations, molr, system.density(region_volume))
     if system.box is not None:

@@ -263,3 +263,77 @@ def boundary_pull(
         F[2, a] += w * d2
         wmax = max(wmax, w)
     return wmax, molr_out
+
+
+@nb.njit(inline="always", **JIT)
+def row_pull(
+    X: np.ndarray, r: np.ndarray, nbr: np.ndarray, lo: int, hi: int, a: int
+) -> tuple[float, float, float, float]:
+    """Sphere a's overlap force from its internal row nbr[lo:hi] (:class:`~.verlet.Rows`),
+    summed in row order, and the row's largest w (as :func:`internal_pull`, whose sums it
+    repeats exactly: the row holds the pairs in the pair loop's order, and each pair's term is
+    the same up to its sign). Branch-free."""
+    f0 = f1 = f2 = 0.0
+    wmax = 0.0
+    for q in range(lo, hi):
+        d0, d1, d2 = offset(X, a, nbr[q])
+        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+        w = max((r[a] + r[nbr[q]]) / np.sqrt(dd) - 1.0, 0.0)
+        f0 += w * d0
+        f1 += w * d1
+        f2 += w * d2
+        wmax = max(wmax, w)
+    return f0, f1, f2, wmax
+
+
+@nb.njit(inline="always", **JIT)
+def row_pull_periodic(
+    X: np.ndarray, r: np.ndarray, nbr: np.ndarray, lo: int, hi: int, a: int, box: np.ndarray
+) -> tuple[float, float, float, float]:
+    """:func:`row_pull` with minimum-image offsets in the periodic box (3,)."""
+    f0 = f1 = f2 = 0.0
+    wmax = 0.0
+    for q in range(lo, hi):
+        d0, d1, d2 = image_offset(X, a, nbr[q], box)
+        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+        w = max((r[a] + r[nbr[q]]) / np.sqrt(dd) - 1.0, 0.0)
+        f0 += w * d0
+        f1 += w * d1
+        f2 += w * d2
+        wmax = max(wmax, w)
+    return f0, f1, f2, wmax
+
+
+@nb.njit(inline="always", **JIT)
+def sphere_boundary(
+    X: np.ndarray, r: np.ndarray, walls: Walls, bj: np.ndarray, lo: int, hi: int, a: int, escaped: np.ndarray,
+    f0: float, f1: float, f2: float,
+) -> tuple[float, float, float, float, float]:
+    """(f0, f1, f2) plus the forces of sphere a's boundary pairs bj[lo:hi], as
+    :func:`boundary_pull` adds them; returns the force, the largest w of ordinary pairs and the
+    largest overlap rate of escaped pushes."""
+    wmax = molr_out = 0.0
+    B, rb, NB = walls.B, walls.rb, walls.NB
+    pushed = NB.shape[1] > 0 and escaped[a]
+    for q in range(lo, hi):
+        b = bj[q]
+        d0 = X[0, a] - B[0, b]
+        d1 = X[1, a] - B[1, b]
+        d2 = X[2, a] - B[2, b]
+        rs = r[a] + rb[b]
+        if pushed:
+            out = behind(d0, d1, d2, NB, b)
+            if out > 0.0:
+                ov = rs + out
+                f0 -= NB[0, b] * ov
+                f1 -= NB[1, b] * ov
+                f2 -= NB[2, b] * ov
+                molr_out = max(molr_out, ov / rs)
+                continue
+        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+        w = max(rs / np.sqrt(dd) - 1.0, 0.0)
+        f0 += w * d0
+        f1 += w * d1
+        f2 += w * d2
+        wmax = max(wmax, w)
+    return f0, f1, f2, wmax, molr_out

@@ -19,6 +19,8 @@ import numba as nb
 import numpy as np
 
 JIT = {"cache": True, "nogil": True, "boundscheck": False}
+# the parallel loops (numba prange, on the threads of :mod:`.threads`)
+PJIT = {**JIT, "parallel": True}
 
 
 @nb.njit(**JIT)

@@ -65,6 +65,9 @@ class PackingParameters:
     #: "fire" with equal spheres in a container: rounds of moves from compressed places into the
     #: holes of loose regions, each followed by jamming again (0: none)
     jam_rounds: int = 20
+    #: the most threads the engine's compiled loops use (None: ``$PACKMESH_THREADS``, else every
+    #: core; see :mod:`packmesh.packing.threads`); the results are the same for any count
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -80,6 +83,9 @@ class PackingParameters:
                 raise InputError(f"parameter {name} must be positive, got {getattr(self, name)}")
         if min(self.relax_per_expansion, self.max_relax_per_shrink, self.max_iterations) < 1:
             raise InputError("iteration counts must be at least 1")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
+                                         or self.threads < 1):
+            raise InputError(f"threads must be a whole number of at least 1, got {self.threads!r}")
         if self.jam_rounds < 0:
             raise InputError(f"jam_rounds must be at least 0, got {self.jam_rounds}")
 

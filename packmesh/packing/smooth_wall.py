@@ -169,6 +169,63 @@ def _counted(T: np.ndarray, S: np.ndarray, wt: np.ndarray, lo: int, hi: int, p: 
     return True
 
 
+@nb.njit(inline="always", **JIT)
+def sphere_wall(
+    X: np.ndarray, r: np.ndarray, T: np.ndarray, S: np.ndarray, wt: np.ndarray, lo: int, hi: int, a: int,
+    escaped: np.ndarray, f0: float, f1: float, f2: float,
+) -> tuple[float, float, float, float, float, int]:
+    """(f0, f1, f2) plus the wall forces of sphere a's pairs wt[lo:hi] with the triangles
+    (:func:`wall_contacts`). Returns the force, the largest overlap rate, the sum of squared
+    overlaps and the count of distinct contacts."""
+    molr = 0.0
+    e2 = 0.0
+    contacts = 0
+    p0, p1, p2 = X[0, a], X[1, a], X[2, a]
+    ra = r[a]
+    if escaped.shape[0] > 0 and escaped[a]:
+        # outside: back towards the nearest wall point, by the touching depth
+        best = np.inf
+        b0 = b1 = b2 = 0.0
+        for p in range(lo, hi):
+            q0, q1, q2, _ = closest_point(T, wt[p], p0, p1, p2)
+            dd = (p0 - q0) ** 2 + (p1 - q1) ** 2 + (p2 - q2) ** 2
+            if dd < best:
+                best, b0, b1, b2 = dd, q0, q1, q2
+        if best < np.inf:
+            d = np.sqrt(best)
+            ov = ra + d
+            w = ov / max(d, 1e-300)
+            f0 += w * (b0 - p0)
+            f1 += w * (b1 - p1)
+            f2 += w * (b2 - p2)
+            molr = ov / ra
+            e2 = ov * ov
+            contacts = 1
+        return f0, f1, f2, molr, e2, contacts
+    reach2 = ra * ra
+    same2 = (_SAME_POINT * ra) ** 2
+    for p in range(lo, hi):
+        if _far(S, wt[p], p0, p1, p2, ra):
+            continue
+        q0, q1, q2, region = closest_point(T, wt[p], p0, p1, p2)
+        g0, g1, g2 = p0 - q0, p1 - q1, p2 - q2
+        dd = g0 * g0 + g1 * g1 + g2 * g2
+        if dd >= reach2:
+            continue
+        d = np.sqrt(dd)
+        if region != FACE and not _counted(T, S, wt, lo, hi, p, p0, p1, p2, q0, q1, q2, d, same2):
+            continue
+        ov = ra - d
+        w = ov / max(d, 1e-300)
+        f0 += w * g0
+        f1 += w * g1
+        f2 += w * g2
+        molr = max(molr, ov / ra)
+        e2 += ov * ov
+        contacts += 1
+    return f0, f1, f2, molr, e2, contacts
+
+
 @nb.njit(**JIT)
 def wall_contacts(
     X: np.ndarray, r: np.ndarray, T: np.ndarray, S: np.ndarray, wi: np.ndarray, wt: np.ndarray,
@@ -188,52 +245,14 @@ def wall_contacts(
         hi = lo + 1
         while hi < m and wi[hi] == a:
             hi += 1
-        p0, p1, p2 = X[0, a], X[1, a], X[2, a]
-        ra = r[a]
-        if escaped.shape[0] > 0 and escaped[a]:
-            # outside: back towards the nearest wall point, by the touching depth
-            best = np.inf
-            b0 = b1 = b2 = 0.0
-            for p in range(lo, hi):
-                q0, q1, q2, _ = closest_point(T, wt[p], p0, p1, p2)
-                dd = (p0 - q0) ** 2 + (p1 - q1) ** 2 + (p2 - q2) ** 2
-                if dd < best:
-                    best, b0, b1, b2 = dd, q0, q1, q2
-            if best < np.inf:
-                d = np.sqrt(best)
-                ov = ra + d
-                w = ov / max(d, 1e-300)
-                F[0, a] += w * (b0 - p0)
-                F[1, a] += w * (b1 - p1)
-                F[2, a] += w * (b2 - p2)
-                molr = max(molr, ov / ra)
-                e2 += ov * ov
-                if counting:
-                    count[a] += 1
-            lo = hi
-            continue
-        reach2 = ra * ra
-        same2 = (_SAME_POINT * ra) ** 2
-        for p in range(lo, hi):
-            if _far(S, wt[p], p0, p1, p2, ra):
-                continue
-            q0, q1, q2, region = closest_point(T, wt[p], p0, p1, p2)
-            g0, g1, g2 = p0 - q0, p1 - q1, p2 - q2
-            dd = g0 * g0 + g1 * g1 + g2 * g2
-            if dd >= reach2:
-                continue
-            d = np.sqrt(dd)
-            if region != FACE and not _counted(T, S, wt, lo, hi, p, p0, p1, p2, q0, q1, q2, d, same2):
-                continue
-            ov = ra - d
-            w = ov / max(d, 1e-300)
-            F[0, a] += w * g0
-            F[1, a] += w * g1
-            F[2, a] += w * g2
-            molr = max(molr, ov / ra)
-            e2 += ov * ov
-            if counting:
-                count[a] += 1
+        f0, f1, f2, rate, sq, contacts = sphere_wall(X, r, T, S, wt, lo, hi, a, escaped, F[0, a], F[1, a], F[2, a])
+        F[0, a] = f0
+        F[1, a] = f1
+        F[2, a] = f2
+        molr = max(molr, rate)
+        e2 += sq
+        if counting:
+            count[a] += contacts
         lo = hi
     return molr, e2
 

@@ -29,6 +29,9 @@ them into the box at each build, before the reference positions are taken).
 
 from __future__ import annotations
 
+import weakref
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
@@ -42,6 +45,78 @@ _MAX_CLASSES = 16
 # vary; equal spheres against equal boundary spheres keep the full skin).
 _WALL_SKIN_SHARE = 0.5
 _EMPTY = np.zeros(0, dtype=np.int32)
+
+
+class Rows(NamedTuple):
+    """Each sphere's rows of the Verlet lists, as the parallel loops read them: sphere a's
+    internal neighbours are ``nbr[start[a]:start[a + 1]]`` (both ends of every internal pair,
+    in the order of the pairs), its boundary pairs ``bstart[a]:bstart[a + 1]`` of the boundary
+    lists and its smooth-wall pairs ``wstart[a]:wstart[a + 1]`` of the wall lists (both sorted
+    by sphere)."""
+
+    start: np.ndarray
+    nbr: np.ndarray
+    bstart: np.ndarray
+    wstart: np.ndarray
+
+
+@nb.njit(**JIT)
+def _both_rows(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The internal rows of the pairs (i, j): (start (n + 1,) int64, nbr (2 P,) int32), each
+    pair in the rows of both its spheres, each row in the order of the pairs (a sphere's force
+    gathered along its row adds the pairs in the order of the serial pair loop)."""
+    start = np.zeros(n + 1, dtype=np.int64)
+    for p in range(i.shape[0]):
+        start[i[p] + 1] += 1
+        start[j[p] + 1] += 1
+    for a in range(n):
+        start[a + 1] += start[a]
+    fill = start[:-1].copy()
+    nbr = np.empty(2 * i.shape[0], dtype=np.int32)
+    for p in range(i.shape[0]):
+        a = i[p]
+        b = j[p]
+        nbr[fill[a]] = b
+        fill[a] += 1
+        nbr[fill[b]] = a
+        fill[b] += 1
+    return start, nbr
+
+
+@nb.njit(**JIT)
+def _row_starts(first: np.ndarray, n: int) -> np.ndarray:
+    """(n + 1,) int64: the rows of pairs sorted by their first ends ``first``, sphere a's
+    being ``start[a]:start[a + 1]``; ValueError if they are not sorted."""
+    start = np.zeros(n + 1, dtype=np.int64)
+    for p in range(first.shape[0]):
+        if p > 0 and first[p] < first[p - 1]:
+            raise ValueError("pairs not sorted by sphere")
+        start[first[p] + 1] += 1
+    for a in range(n):
+        start[a + 1] += start[a]
+    return start
+
+
+# rows_of keeps the rows of this many recent lists (a run alternates between few)
+_ROWS_KEPT = 4
+_rows_kept: list[tuple[tuple[weakref.ref, ...], int, Rows]] = []
+
+
+def rows_of(i: np.ndarray, j: np.ndarray, bi: np.ndarray, wi: np.ndarray, n: int) -> Rows:
+    """The :class:`Rows` of the lists of n spheres with internal pairs (i, j), boundary pairs
+    whose first ends are bi and smooth-wall pairs whose spheres are wi. The lists' arrays are
+    new at every build and never changed in place, so the rows of the same arrays (by identity)
+    are made once, and kept while those arrays live and are among the last few asked for."""
+    key = (i, j, bi, wi)
+    _rows_kept[:] = [e for e in _rows_kept if all(ref() is not None for ref in e[0])]
+    for refs, m, rows in _rows_kept:
+        if m == n and all(ref() is a for ref, a in zip(refs, key)):
+            return rows
+    start, nbr = _both_rows(i, j, n)
+    rows = Rows(start, nbr, _row_starts(bi, n), _row_starts(wi, n))
+    _rows_kept.insert(0, (tuple(weakref.ref(a) for a in key), n, rows))
+    del _rows_kept[_ROWS_KEPT:]
+    return rows
 
 
 def size_classes(r: np.ndarray) -> tuple[np.ndarray, int]:
