@@ -2,7 +2,7 @@
 
     python examples/benchmark.py [--sizes 1000,10000,100000,1000000] [--quick] [--repeat K]
                                  [--seeds 0,1,2] [--kinds uniform,graded,lognormal,uniform10]
-                                 [--json FILE] [--png FILE] [--no-gmsh]
+                                 [--json FILE] [--png FILE] [--no-gmsh] [--threads 1,2]
 
 For each n: packmesh's wall seconds split by phase, iterations, ms per iteration, peak RSS and
 bytes per sphere (the growth of peak RSS from the previous size per added sphere), density and
@@ -34,13 +34,21 @@ With ``--seeds`` every size is packed once per seed (in each round) and its row 
 over the seeds (seconds, phases, iterations, density, coordination; ms per iteration as total
 over total), the per-seed rows kept in the JSON: the iteration count of one seed moves by ±25 %
 with any change of rounding, so one seed's t(n) / t(n / 10) is one draw of a wide distribution.
+
+With ``--threads`` (comma-separated counts) every uniform packing runs once per count (in each
+round, the counts in turn), and a table gives per count the engine seconds (pre-expansion and
+shrinking), the whole process's seconds (the subprocess as the parent sees it: start, imports,
+everything) and the speed-ups over the first count. The packing must be the same on every count
+(the written files' bytes): otherwise the script stops. The main table shows the first count.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -73,18 +81,22 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _worker_pack(n: int, seed: int, out: str, kind: str = "uniform", boundary_nodes: str = "wall") -> dict:
+def _worker_pack(n: int, seed: int, out: str, kind: str = "uniform", boundary_nodes: str = "wall",
+                 threads: str = "0") -> dict:
     """One packing in this process: phase seconds and the numbers of the report. The uniform
-    kind writes the node set ``boundary_nodes``; the sized kinds write their spheres."""
+    kind writes the node set ``boundary_nodes``; the sized kinds write their spheres. The engine
+    runs on at most ``threads`` threads ("0": packmesh's default)."""
     import packmesh
 
     t0, c0 = time.perf_counter(), _cpu_seconds()
     base = _peak_rss()
     choice = {"boundary_nodes": boundary_nodes} if kind == "uniform" else {}
-    result = packmesh.pack(CUBE, n, seed=seed, **KINDS[kind], **choice)
+    count = {"threads": int(threads)} if int(threads) else {}
+    result = packmesh.pack(CUBE, n, seed=seed, **KINDS[kind], **choice, **count)
     t_export = time.perf_counter()
     result.write(out)
     export = time.perf_counter() - t_export
+    digest = hashlib.sha256(Path(out).read_bytes()).hexdigest()
     seconds = time.perf_counter() - t0
     rep = result.report
     phases = dict(rep["phase_seconds"])
@@ -106,6 +118,8 @@ def _worker_pack(n: int, seed: int, out: str, kind: str = "uniform", boundary_no
         "converged": rep["converged"],
         "n_outside": rep["n_outside"],
         "max_overlap_rate": rep["max_overlap_rate"],
+        "digest": digest,
+        "load": os.getloadavg()[0],
     }
 
 
@@ -123,10 +137,46 @@ def _worker_gmsh(nodes: int) -> dict:
 
 
 def _run_worker(args: list[str]) -> dict:
+    t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, __file__, "--worker", *args], capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark worker {args} failed:\n{proc.stderr[-2000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    res["process_seconds"] = time.perf_counter() - t0  # the whole process, as the parent sees it
+    return res
+
+
+def threads_table(sizes: list[int], seeds: list[int], counts: list[int],
+                  runs: dict[tuple[int, int, int], list[dict]]) -> list[dict]:
+    """Per size and thread count: engine and whole-process seconds (fastest over the rounds,
+    means over the seeds) and the speed-ups over the first count; prints them as a table.
+    Raises if a packing differs between the counts (the seed alone fixes it)."""
+    print(f"{'n':>8}{'threads':>8}{'engine s':>9}{'speed-up':>9}{'process s':>10}{'speed-up':>9}{'iters':>7}"
+          f"{'load':>6}")
+    out = []
+    for n in sizes:
+        for seed in seeds:
+            digests = {r["digest"] for t in counts for r in runs[n, seed, t]}
+            if len(digests) != 1:
+                raise RuntimeError(f"n = {n}, seed {seed}: the packing differs between thread counts {counts}")
+        base = None
+        for t in counts:
+            best = [min(runs[n, s, t], key=_engine_seconds) for s in seeds]
+            row = {"n": n, "threads": t, "engine_seconds": float(np.mean([_engine_seconds(r) for r in best])),
+                   "process_seconds": float(np.mean([min(r["process_seconds"] for r in runs[n, s, t])
+                                                     for s in seeds])),
+                   "iterations": float(np.mean([r["iterations"] for r in best])),
+                   "load": float(np.mean([r["load"] for r in best])),
+                   "engine_all": [[_engine_seconds(r) for r in runs[n, s, t]] for s in seeds],
+                   "process_all": [[r["process_seconds"] for r in runs[n, s, t]] for s in seeds]}
+            base = base or row
+            row["engine_speedup"] = base["engine_seconds"] / row["engine_seconds"]
+            row["process_speedup"] = base["process_seconds"] / row["process_seconds"]
+            out.append(row)
+            print(f"{n:>8}{t:>8}{row['engine_seconds']:>9.2f}{row['engine_speedup']:>9.2f}"
+                  f"{row['process_seconds']:>10.2f}{row['process_speedup']:>9.2f}{round(row['iterations']):>7}"
+                  f"{row['load']:>6.1f}", flush=True)
+    return out
 
 
 def gmsh_at(nodes: int) -> tuple[dict, int]:
@@ -257,7 +307,15 @@ def main(argv: list[str] | None = None) -> dict:
                              "paper's node set; interior: packmesh's default node set, made after the packing)")
     parser.add_argument("--kinds", default="uniform",
                         help=f"rows of {', '.join(KINDS)} or 'all' (default uniform only)")
+    parser.add_argument("--threads", help="comma-separated thread counts: every uniform packing on each, and the "
+                                          "speed-ups over the first (default: packmesh's own count, once)")
     args = parser.parse_args(argv)
+    try:
+        counts = [int(t) for t in args.threads.split(",")] if args.threads else [0]
+    except ValueError:
+        parser.error("--threads takes comma-separated whole numbers")
+    if min(counts) < 0 or len(set(counts)) != len(counts) or (args.threads and min(counts) < 1):
+        parser.error("--threads takes distinct counts of at least 1")
     if args.repeat < 1:
         parser.error("--repeat must be at least 1")
     sized = [k for k in (KINDS if args.kinds == "all" else args.kinds.split(",")) if k != "uniform"]
@@ -278,16 +336,21 @@ def main(argv: list[str] | None = None) -> dict:
     warmup = time.perf_counter() - t0
     print(f"warm-up run (n = 300, compiles the kernels if not cached): {warmup:.1f} s")
     packs: dict[tuple[int, int], list[dict]] = {(n, s): [] for n in sizes for s in seeds}
+    thread_packs: dict[tuple[int, int, int], list[dict]] = {(n, s, t): [] for n in sizes for s in seeds
+                                                             for t in counts}
     sized_packs: dict[tuple[str, int, int], list[dict]] = {(k, n, s): [] for k in sized for n in sizes for s in seeds}
     meshes: dict[int, list[dict]] = {n: [] for n in sizes}
     ask: dict[int, int] = {}
     for rnd in range(args.repeat):
         for n in sizes:
             for seed in seeds:
-                packs[n, seed].append(_run_worker(["pack", str(n), str(seed), str(tmp), "uniform",
-                                                        args.boundary_nodes]))
-                print(f"round {rnd + 1}/{args.repeat}, n = {n}, seed {seed}: packmesh "
-                      f"{packs[n, seed][-1]['seconds']:.2f} s", flush=True)
+                for t in counts:
+                    thread_packs[n, seed, t].append(_run_worker(["pack", str(n), str(seed), str(tmp), "uniform",
+                                                                 args.boundary_nodes, str(t)]))
+                    print(f"round {rnd + 1}/{args.repeat}, n = {n}, seed {seed}"
+                          f"{f', {t} threads' if t else ''}: packmesh "
+                          f"{thread_packs[n, seed, t][-1]['seconds']:.2f} s", flush=True)
+                packs[n, seed].append(thread_packs[n, seed, counts[0]][-1])
                 for kind in sized:
                     sized_packs[kind, n, seed].append(_run_worker(["pack", str(n), str(seed), str(tmp), kind]))
                     print(f"round {rnd + 1}/{args.repeat}, n = {n}, seed {seed}, {kind}: packmesh "
@@ -328,6 +391,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{row['mean_coordination']:>6.2f}{gm}", flush=True)
     tmp.unlink(missing_ok=True)
     sized_rows = sized_table(rows, sized, sizes, seeds, sized_packs)
+    threads_rows = threads_table(sizes, seeds, counts, thread_packs) if args.threads else []
     growth = [b["seconds"] / a["seconds"] * (a["n"] / b["n"]) for a, b in zip(rows, rows[1:])]
     summary = {
         "warmup_seconds": warmup,
@@ -341,6 +405,7 @@ def main(argv: list[str] | None = None) -> dict:
         "normalised_growth": growth,
         "kinds": ["uniform", *sized],
         "sized_rows": sized_rows,
+        "threads_rows": threads_rows,
     }
     print(f"fitted exponent: packmesh {summary['exponent']:.2f}, gmsh {summary['gmsh_exponent']:.2f}; "
           "t(next)/t(previous): " + ", ".join(f"{x:.1f}" for x in summary["time_ratio_per_decade"]))

@@ -124,3 +124,19 @@ def test_a_bad_thread_count_is_refused_before_any_work(geometries, tmp_path):
     assert proc.returncode != 0 and "threads numba can start" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_pair_search_is_the_same_on_any_thread_count():
+    from packmesh.packing.neighbours import grid_pairs
+
+    rng = np.random.default_rng(2)
+    P, Q = rng.uniform(0.0, 1.0, (3, 9000)), rng.uniform(0.0, 1.0, (3, 3000))
+    got = []
+    for count in (1, min(2, threads.available())):
+        before = numba.get_num_threads()
+        numba.set_num_threads(count)
+        try:
+            got.append([a.tobytes() for a in (*grid_pairs(P, None, 0.04), *grid_pairs(P, Q, 0.04))])
+        finally:
+            numba.set_num_threads(before)
+    assert got[0] == got[-1] and len(got[0][0]) > 4 * 9000

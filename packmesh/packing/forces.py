@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .neighbours import JIT
+from .neighbours import JIT, PJIT
 
 
 class Walls(NamedTuple):
@@ -141,21 +141,46 @@ def internal_forces_periodic(
     return molr, e2
 
 
-@nb.njit(**JIT)
+# pairs per block of behind_wall's parallel loop
+_PAIR_BLOCK = 4096
+
+
+@nb.njit(inline="always", **JIT)
+def sphere_bounds(i: np.ndarray, c: int, size: int) -> tuple[int, int]:
+    """The pairs lo:hi of block c of ``size`` pairs sorted by their first ends i, moved on to
+    whole spheres: a sphere whose pairs cross a block's start belongs to the block before, so
+    that every sphere's pairs are in one block."""
+    m = i.shape[0]
+    lo = min(c * size, m)
+    hi = min(lo + size, m)
+    while 0 < lo < m and i[lo] == i[lo - 1]:
+        lo += 1
+    while 0 < hi < m and i[hi] == i[hi - 1]:
+        hi += 1
+    return lo, max(lo, hi)
+
+
+@nb.njit(**PJIT)
 def behind_wall(X: np.ndarray, walls: Walls, i: np.ndarray, j: np.ndarray, flag: np.ndarray) -> int:
     """Mark in flag (n,) the internal spheres whose centre is behind the tangent plane of a
-    boundary sphere of their list (pairs (i[p], j[p])); returns how many were marked."""
+    boundary sphere of their list (pairs (i[p], j[p]), sorted by i); returns how many were
+    marked. In parallel by blocks of whole spheres' pairs."""
     B, NB = walls.B, walls.NB
-    marked = 0
-    for p in range(i.shape[0]):
-        a = i[p]
-        if flag[a]:
-            continue
-        b = j[p]
-        if behind(X[0, a] - B[0, b], X[1, a] - B[1, b], X[2, a] - B[2, b], NB, b) > 0.0:
-            flag[a] = True
-            marked += 1
-    return marked
+    nblk = (i.shape[0] + _PAIR_BLOCK - 1) // _PAIR_BLOCK
+    marked = np.zeros(nblk, dtype=np.int64)
+    for c in nb.prange(nblk):
+        lo, hi = sphere_bounds(i, c, _PAIR_BLOCK)
+        count = 0
+        for p in range(lo, hi):
+            a = i[p]
+            if flag[a]:
+                continue
+            b = j[p]
+            if behind(X[0, a] - B[0, b], X[1, a] - B[1, b], X[2, a] - B[2, b], NB, b) > 0.0:
+                flag[a] = True
+                count += 1
+        marked[c] = count
+    return marked.sum()
 
 
 @nb.njit(**JIT)

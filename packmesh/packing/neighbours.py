@@ -75,69 +75,92 @@ def _column(cell: np.ndarray, a: int, ox: int, oy: int, cell_start: np.ndarray, 
     return cell_start[base - 1], cell_start[base + 2]
 
 
-@nb.njit(inline="always", **JIT)
-def _write_pair(out_i: np.ndarray, out_j: np.ndarray, found: int, last: int, a: int, b: int, near: bool) -> int:
-    """Branch-free list filling: every candidate (a, b) is written (to slot ``last``, scratch,
-    once the lists are full) and kept by advancing ``found`` when ``near`` (about half the
-    candidates are in range, so a branch on it would be mispredicted often)."""
-    slot = min(found, last)
-    out_i[slot] = a
-    out_j[slot] = b
-    return found + near
+# points per block of the parallel pair searches (each block writes its own part of the lists)
+_SEARCH_BLOCK = 2048
 
 
-@nb.njit(**JIT)
+@nb.njit(**PJIT)
 def _grid_pairs(
     P: np.ndarray, cell: np.ndarray, Qs: np.ndarray, order: np.ndarray, cell_start: np.ndarray,
-    dims: np.ndarray, cutoff2: float, out_i: np.ndarray, out_j: np.ndarray,
-) -> int:
+    dims: np.ndarray, cutoff2: float, out_i: np.ndarray, out_j: np.ndarray, found: np.ndarray,
+) -> None:
     """The pair loop of :meth:`CellGrid.pairs` between other points P and the grid: Qs is the
-    grid's points in cell order, so the candidates of a cell range are read contiguously.
-    Writes pairs while they fit in out_i / out_j and returns how many there are in all."""
-    last = out_i.shape[0] - 1
+    grid's points in cell order, so the candidates of a cell range are read contiguously. In
+    parallel by blocks of :data:`_SEARCH_BLOCK` points: block c writes its pairs to its part
+    c of out_i / out_j (of equal parts) while they fit, and its count in all to found[c]."""
+    cap = out_i.shape[0] // found.shape[0]
     d1, d2 = dims[1], dims[2]
-    found = 0
-    for a in range(P.shape[1]):
-        pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
-        for ox in range(-1, 2):
-            for oy in range(-1, 2):
-                lo, hi = _column(cell, a, ox, oy, cell_start, d1, d2)
-                for t in range(lo, hi):
-                    found = _write_pair(out_i, out_j, found, last, a, order[t], _dist2(pa0, pa1, pa2, Qs, t) < cutoff2)
-    return found
+    for c in nb.prange(found.shape[0]):
+        base = c * cap
+        last = cap - 1
+        f = 0
+        for a in range(c * _SEARCH_BLOCK, min((c + 1) * _SEARCH_BLOCK, P.shape[1])):
+            pa0, pa1, pa2 = P[0, a], P[1, a], P[2, a]
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    lo, hi = _column(cell, a, ox, oy, cell_start, d1, d2)
+                    for t in range(lo, hi):
+                        slot = base + min(f, last)
+                        out_i[slot] = a
+                        out_j[slot] = order[t]
+                        f += _dist2(pa0, pa1, pa2, Qs, t) < cutoff2
+        found[c] = f
 
 
-@nb.njit(**JIT)
+@nb.njit(**PJIT)
 def _self_pairs(
     Qs: np.ndarray, order: np.ndarray, cell_start: np.ndarray, dims: np.ndarray, cutoff2: float,
-    out_i: np.ndarray, out_j: np.ndarray,
-) -> int:
+    bounds: np.ndarray, out_i: np.ndarray, out_j: np.ndarray, found: np.ndarray,
+) -> None:
     """The pairs within the grid's own points, each once, visited in cell order: each point
     against the rest of its own column (from the next point on) and the 4 columns ahead of
     it, so that both ends of every candidate are read from the sorted copy Qs. Writes
-    original indices (order[.]); branch-free like :func:`_grid_pairs`."""
+    original indices (order[.]); in parallel by blocks of cells bounds[c]:bounds[c + 1],
+    written as :func:`_grid_pairs` writes its blocks. Branch-free: every candidate is written
+    (to the part's last slot, scratch, once it is full) and kept by advancing the count when
+    it is in range (about half the candidates are, so a branch on it would be mispredicted)."""
     d1, d2 = dims[1], dims[2]
-    last = out_i.shape[0] - 1
-    found = 0
-    for c in range(dims[0] * d1 * d2):
-        for a in range(cell_start[c], cell_start[c + 1]):
-            pa0, pa1, pa2 = Qs[0, a], Qs[1, a], Qs[2, a]
-            ia = order[a]
-            for col in range(5):
-                # own column, then (0, +1) and (+1, -1..+1) in (x, y): all later in the order
-                ox = 0 if col < 2 else 1
-                oy = col if col < 2 else col - 3
-                base = c + (ox * d1 + oy) * d2
-                first = a + 1 if col == 0 else cell_start[base - 1]
-                for t in range(first, cell_start[base + 2]):
-                    e0 = pa0 - Qs[0, t]
-                    e1 = pa1 - Qs[1, t]
-                    e2 = pa2 - Qs[2, t]
-                    slot = min(found, last)
-                    out_i[slot] = ia
-                    out_j[slot] = order[t]
-                    found += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
-    return found
+    cap = out_i.shape[0] // found.shape[0]
+    for blk in nb.prange(found.shape[0]):
+        base = blk * cap
+        last = cap - 1
+        f = 0
+        for c in range(bounds[blk], bounds[blk + 1]):
+            for a in range(cell_start[c], cell_start[c + 1]):
+                pa0, pa1, pa2 = Qs[0, a], Qs[1, a], Qs[2, a]
+                ia = order[a]
+                for col in range(5):
+                    # own column, then (0, +1) and (+1, -1..+1) in (x, y): all later in the order
+                    ox = 0 if col < 2 else 1
+                    oy = col if col < 2 else col - 3
+                    at = c + (ox * d1 + oy) * d2
+                    first = a + 1 if col == 0 else cell_start[at - 1]
+                    for t in range(first, cell_start[at + 2]):
+                        e0 = pa0 - Qs[0, t]
+                        e1 = pa1 - Qs[1, t]
+                        e2 = pa2 - Qs[2, t]
+                        slot = base + min(f, last)
+                        out_i[slot] = ia
+                        out_j[slot] = order[t]
+                        f += e0 * e0 + e1 * e1 + e2 * e2 < cutoff2
+        found[blk] = f
+
+
+@nb.njit(**PJIT)
+def _joined(out_i: np.ndarray, out_j: np.ndarray, found: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The blocks' pairs (found[c] in part c of out_i / out_j) one after the other, in block
+    order."""
+    cap = out_i.shape[0] // found.shape[0]
+    at = np.zeros(found.shape[0] + 1, dtype=np.int64)
+    for c in range(found.shape[0]):
+        at[c + 1] = at[c] + found[c]
+    i = np.empty(at[-1], dtype=np.int32)
+    j = np.empty(at[-1], dtype=np.int32)
+    for c in nb.prange(found.shape[0]):
+        for q in range(found[c]):
+            i[at[c] + q] = out_i[c * cap + q]
+            j[at[c] + q] = out_j[c * cap + q]
+    return i, j
 
 
 @nb.njit(**JIT)
@@ -213,19 +236,23 @@ class CellGrid:
         if P.shape[1] == 0 or self.Qs.shape[1] == 0:
             return np.zeros(0, np.int32), np.zeros(0, np.int32)
         cp = None if same else _cells(P, self.lo, self.size, self.dims)
-        capacity = int(1.1 * expect) + 1024
+        blocks = -(-P.shape[1] // _SEARCH_BLOCK)
+        # the self search's blocks: runs of cells of about _SEARCH_BLOCK points each
+        bounds = np.searchsorted(self.start, np.arange(blocks + 1) * _SEARCH_BLOCK).astype(np.int64)
+        bounds[-1] = len(self.start) - 1
+        part = int(1.3 * expect / blocks) + 1024  # each block's part of the lists (blocks differ)
+        found = np.zeros(blocks, dtype=np.int64)
         while True:
-            out_i = np.empty(capacity, dtype=np.int32)
-            out_j = np.empty(capacity, dtype=np.int32)
+            out_i = np.empty(part * blocks, dtype=np.int32)
+            out_j = np.empty(part * blocks, dtype=np.int32)
             if cp is None:
-                found = _self_pairs(self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j)
+                _self_pairs(self.Qs, self.order, self.start, self.dims, cutoff * cutoff, bounds, out_i, out_j, found)
             else:
-                found = _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j)
-            if found < capacity:  # the last slot is scratch while the lists overflow
-                if cp is None:
-                    return _by_first(out_i[:found], out_j[:found], P.shape[1])
-                return out_i[:found].copy(), out_j[:found].copy()
-            capacity = found + 1
+                _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j, found)
+            if found.max() < part:  # each part's last slot is scratch while it overflows
+                i, j = _joined(out_i, out_j, found)
+                return _by_first(i, j, P.shape[1]) if cp is None else (i, j)
+            part = int(found.max()) + 1
 
     def covers(self, P: np.ndarray, radius: np.ndarray) -> np.ndarray:
         """(n,) bool: whether each of the (3, n) points P lies inside a sphere centred on a grid
