@@ -15,8 +15,17 @@ Coordinates are (3, n) float64 rows; pair indices are int32 arrays.
 
 from __future__ import annotations
 
-import numba as nb
-import numpy as np
+import os
+
+# OpenMP's threads (numba's default threading layer) sleep between the parallel passes instead of
+# spinning first, unless the environment says otherwise: on a machine whose cores are busy with
+# other work, spinning threads take the core from the thread that runs the iteration's serial
+# part (a 10k-sphere iteration on 2 threads took 9x as long as on 1; sleeping, as long). Read
+# when the threads start, at the first parallel pass.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
 
 JIT = {"cache": True, "nogil": True, "boundscheck": False}
 # the parallel loops (numba prange, on the threads of :mod:`.threads`)
