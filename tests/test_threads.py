@@ -81,7 +81,7 @@ def test_row_forces_repeat_the_pair_loop_on_any_thread_count():
     for count in (1, min(2, threads.available())):
         F = np.full((3, system.n), np.nan)
         s = FireArrays(system.X, system.r, np.ones((3, system.n)), F, system.X, escaped)
-        part = np.zeros((7, blocks(system.n)))
+        part = np.zeros((3, blocks(system.n)))
         before = numba.get_num_threads()
         numba.set_num_threads(count)
         try:

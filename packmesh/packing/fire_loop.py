@@ -5,7 +5,7 @@ A chunk of iterations runs in one call (:func:`fire_chunk`); the Python work bet
 progress and history) runs once per chunk. Per iteration the loop makes two parallel passes over
 the spheres: each sphere's force, gathered from its own rows of the Verlet lists
 (:class:`~.verlet.Rows`: an internal pair is in the rows of both its spheres; the boundary
-pairs and the smooth wall's pairs after them), together with the FIRE sums (power, |V|^2,
+pairs and the smooth wall's pairs after them); then, serially, FIRE's sums (power, |V|^2,
 |F|^2, largest force); then the velocity update and the move, which also measure how far the
 spheres are from where the lists were built. A step whose largest move exceeds the cap is
 taken back by a third pass. Each row is branch-free over its pairs (a pair that does not
@@ -13,9 +13,11 @@ overlap adds a zero force, cheaper than the mispredicted branch around it).
 
 The results do not depend on the number of threads: a sphere's force is summed by the one
 thread that owns it, in row order (no atomics, and nothing is written to another sphere's
-entries); the passes run by blocks of :data:`BLOCK` spheres, and every sum over spheres is
-summed within each block and then over the blocks in order. Largest values are the same in
-any order. Computing each internal pair from both its ends doubles the pair work against a
+entries); the passes run by blocks of :data:`BLOCK` spheres; FIRE's sums over the spheres
+are summed serially in sphere order, exactly as the serial loop sums them, so that the packing
+of a seed is the serial engine's to the bit (a sum by blocks would round differently, and the
+packing's chaotic path would then lead to another packing). Largest values are the same in any
+order. Computing each internal pair from both its ends doubles the pair work against a
 serial loop over the pairs, which adds each force to both ends; the pair loop's scattered
 read-modify-writes cost about as much (see the README's Threads section for the measured cost
 on one thread).
@@ -119,7 +121,7 @@ class ChunkLimits(NamedTuple):
 # fire_chunk's exit codes
 CHUNK_DONE, CHUNK_RELAXED, CHUNK_SETTLED, CHUNK_REBUILD = 0, 1, 2, 3
 # the rows of _forces_and_sums's per-block results
-_W, _OUT, _WALL, _POWER, _VV, _FF, _FMAX2 = range(7)
+_W, _OUT, _WALL = range(3)
 
 
 def blocks(n: int) -> int:
@@ -180,17 +182,16 @@ def _forces_and_sums(
     s: FireArrays, rows: Rows, bj: np.ndarray, wt: np.ndarray, walls: Walls, part: np.ndarray
 ) -> None:
     """The forces F of the rows (boundary pairs' second ends bj, wall pairs' triangles wt) and,
-    per block c, part[:, c]: largest w of the sphere pairs, largest overlap rate of escaped
-    pushes and of wall contacts, F.V, |V|^2, |F|^2 and the largest |F|^2, each summed in sphere
-    order within the block."""
-    X, V, F, r, escaped = s.X, s.V, s.F, s.r, s.escaped
+    per block c, part[:, c]: the largest w of the sphere pairs and the largest overlap rates of
+    escaped pushes and of wall contacts."""
+    X, F, r, escaped = s.X, s.F, s.r, s.escaped
     start, nbr, bstart, wstart = rows.start, rows.nbr, rows.bstart, rows.wstart
     n = X.shape[1]
     periodic = walls.box.shape[0] == 3
     smooth = wt.shape[0] > 0
     for c in nb.prange(part.shape[1]):
         lo, hi = _block(c, n)
-        bw = bo = bwall = bp = bv = bf = bm = 0.0
+        bw = bo = bwall = 0.0
         for a in range(lo, hi):
             if periodic:
                 f0, f1, f2, w = row_pull_periodic(X, r, nbr, start[a], start[a + 1], a, walls.box)
@@ -207,18 +208,26 @@ def _forces_and_sums(
             F[2, a] = f2
             bw = max(bw, w, w_b)
             bo = max(bo, out)
-            bp += f0 * V[0, a] + f1 * V[1, a] + f2 * V[2, a]
-            bv += V[0, a] * V[0, a] + V[1, a] * V[1, a] + V[2, a] * V[2, a]
-            g = f0 * f0 + f1 * f1 + f2 * f2
-            bf += g
-            bm = max(bm, g)
         part[_W, c] = bw
         part[_OUT, c] = bo
         part[_WALL, c] = bwall
-        part[_POWER, c] = bp
-        part[_VV, c] = bv
-        part[_FF, c] = bf
-        part[_FMAX2, c] = bm
+
+
+@nb.njit(**JIT)
+def _fire_sums(F: np.ndarray, V: np.ndarray) -> tuple[float, float, float, float]:
+    """FIRE's sums F.V, |V|^2, |F|^2 and the largest |F|^2, serially in sphere order: the
+    same on any number of threads, and exactly the serial engine's sums, so that a packing is
+    the one the serial loop made. (Blocked sums would round differently from it; the packing's
+    path is chaotic, so they would give another packing of the same seed.)"""
+    power = vv = ff = fmax2 = 0.0
+    for a in range(F.shape[1]):
+        g0, g1, g2 = F[0, a], F[1, a], F[2, a]
+        power += g0 * V[0, a] + g1 * V[1, a] + g2 * V[2, a]
+        vv += V[0, a] * V[0, a] + V[1, a] * V[1, a] + V[2, a] * V[2, a]
+        g = g0 * g0 + g1 * g1 + g2 * g2
+        ff += g
+        fmax2 = max(fmax2, g)
+    return power, vv, ff, fmax2
 
 
 @nb.njit(**PJIT)
@@ -292,17 +301,17 @@ def fire_chunk(
     ``state`` = [dt, alpha, positive steps] is updated in place. Returns (exit code,
     iterations done, last molr).
 
-    The passes over the spheres run in parallel by blocks (:data:`BLOCK`); each sum over
-    spheres is summed within each block and then over the blocks in order, so the iterations
-    do not depend on the number of threads.
+    The passes over the spheres run in parallel by blocks (:data:`BLOCK`); FIRE's sums over
+    the spheres run serially in sphere order (:func:`_fire_sums`), so the iterations do not
+    depend on the number of threads.
     """
-    X, V, cls = s.X, s.V, lists.cls
+    X, V, F, cls = s.X, s.V, s.F, lists.cls
     dt_max, n_min, f_inc, f_dec = consts.dt_max, consts.n_min, consts.f_inc, consts.f_dec
     alpha0, f_alpha = consts.alpha0, consts.f_alpha
     steps, molr_tol, force_tol, cap, reach = limits.steps, limits.molr_tol, limits.force_tol, limits.cap, limits.reach
     nblk = (X.shape[1] + BLOCK - 1) // BLOCK
     k = reach.shape[0]
-    part = np.zeros((7, nblk))
+    part = np.zeros((3, nblk))
     big_part = np.zeros(nblk)
     far_a = np.zeros((nblk, k))  # per block and size class, the two largest squared distances from X_ref
     far_b = np.zeros((nblk, k))
@@ -322,19 +331,16 @@ def fire_chunk(
             code = CHUNK_REBUILD
             break
         _forces_and_sums(s, lists.rows, lists.bj, lists.wt, walls, part)
-        w = molr_out = molr_wall = power = vv = ff = fmax2 = 0.0
+        w = molr_out = molr_wall = 0.0
         for c in range(nblk):
             w = max(w, part[_W, c])
             molr_out = max(molr_out, part[_OUT, c])
             molr_wall = max(molr_wall, part[_WALL, c])
-            power += part[_POWER, c]
-            vv += part[_VV, c]
-            ff += part[_FF, c]
-            fmax2 = max(fmax2, part[_FMAX2, c])
         molr = max(max(w / (1.0 + w), molr_out), molr_wall)
         if molr < molr_tol:
             code = CHUNK_RELAXED
             break
+        power, vv, ff, fmax2 = _fire_sums(F, V)
         if np.sqrt(fmax2) < force_tol * molr:
             code = CHUNK_SETTLED
             break
