@@ -39,9 +39,9 @@ from .smooth_wall import sphere_wall
 from .verlet import Rows, farther, rows_of, used_up
 
 _NO_PAIRS = np.zeros(0, dtype=np.int32)
-# spheres per block of the parallel passes: fixed, so that the sums are the same on any number
-# of threads; small enough to spread a 10k run over many blocks, large enough that a block's
-# bookkeeping is nothing against its spheres
+# spheres per block of the parallel passes (a block's results are largest values, the same however
+# the blocks are shared among the threads): small enough to spread a 10k run over many blocks,
+# large enough that a block's bookkeeping is nothing against its spheres
 BLOCK = 256
 
 

@@ -4,8 +4,8 @@ The most a run may use is ``threads`` given (``--threads``, ``pack(threads=)``),
 ``PACKMESH_THREADS``, else every thread numba may start (``NUMBA_NUM_THREADS``, by default the
 available cores). A run of n spheres uses at most one thread per :data:`SPHERES_PER_THREAD`
 spheres: below that, an iteration is too short to pay for handing its passes to the threads and
-back. The results do not depend on the count (the passes sum in fixed blocks, see
-:mod:`.fire_loop`), so only the time changes.
+back. The results do not depend on the count (the passes run by fixed blocks of spheres and
+every sum has a fixed order, see :mod:`.fire_loop`), so only the time changes.
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ if TYPE_CHECKING:
     from .params import PackingParameters
 
 ENV = "PACKMESH_THREADS"
-# A run gets one thread per this many spheres (at least one, at most the maximum); measured with
-# examples/benchmark.py --threads on a 2-core machine (see the README's Threads section).
+# A run gets one thread per this many spheres (at least one, at most the maximum). On the busy
+# 2-core machine this was written on, 2 threads were 5x slower than 1 at 2k spheres and even at
+# 10k; a quiet machine should be measured (examples/benchmark.py --threads) to set it.
 SPHERES_PER_THREAD = 5_000
 
 
