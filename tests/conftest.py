@@ -1,8 +1,15 @@
+import os
 from pathlib import Path
 
 import gmsh
 import numpy as np
 import pytest
+
+# The suite runs one pytest-xdist worker per core: an engine on more threads than one would share
+# the cores with the other workers' engines (each parallel pass then waits for a descheduled
+# thread). tests/test_threads.py asks for its thread counts explicitly.
+if "PYTEST_XDIST_WORKER" in os.environ:
+    os.environ.setdefault("PACKMESH_THREADS", "1")
 
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
 # Exact volumes of the bundled shapes (see the comments in each file).

@@ -137,6 +137,17 @@ def _block(c: int, n: int) -> tuple[int, int]:
 
 
 @nb.njit(inline="always", **JIT)
+def _cleared(far_a: np.ndarray, far_b: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """Block c's rows far_a[c], far_b[c] (k,) of the two largest squared distances per class,
+    set to zero."""
+    f1 = far_a[c]
+    f2 = far_b[c]
+    f1[:] = 0.0
+    f2[:] = 0.0
+    return f1, f2
+
+
+@nb.njit(inline="always", **JIT)
 def _top_two(e: float, c: int, far1: np.ndarray, far2: np.ndarray) -> None:
     """far1[c], far2[c]: the two largest values seen, updated with e (the result does not
     depend on the order of the values)."""
@@ -165,11 +176,7 @@ def _distances(s: FireArrays, cls: np.ndarray, far_a: np.ndarray, far_b: np.ndar
     n = X.shape[1]
     for c in nb.prange(far_a.shape[0]):
         lo, hi = _block(c, n)
-        f1 = far_a[c]
-        f2 = far_b[c]
-        for k in range(f1.shape[0]):
-            f1[k] = 0.0
-            f2[k] = 0.0
+        f1, f2 = _cleared(far_a, far_b, c)
         big = 0.0
         for a in range(lo, hi):
             farther(X, X_ref, a, cls[a], f1, f2)
@@ -252,11 +259,7 @@ def _move(
     n = X.shape[1]
     for c in nb.prange(big.shape[0]):
         lo, hi = _block(c, n)
-        f1 = far_a[c]
-        f2 = far_b[c]
-        for k in range(f1.shape[0]):
-            f1[k] = 0.0
-            f2[k] = 0.0
+        f1, f2 = _cleared(far_a, far_b, c)
         bb = 0.0
         for a in range(lo, hi):
             v0 = keep * (V[0, a] + dt * F[0, a]) + mix * F[0, a]

@@ -291,6 +291,17 @@ def boundary_pull(
 
 
 @nb.njit(inline="always", **JIT)
+def _row_term(
+    r: np.ndarray, a: int, b: int, d0: float, d1: float, d2: float, f0: float, f1: float, f2: float, wmax: float
+) -> tuple[float, float, float, float]:
+    """(f0, f1, f2) plus pair (a, b)'s overlap force at offset (d0, d1, d2), branch-free, and
+    the larger of wmax and its w = (ra + rb) / d - 1."""
+    dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
+    w = max((r[a] + r[b]) / np.sqrt(dd) - 1.0, 0.0)
+    return f0 + w * d0, f1 + w * d1, f2 + w * d2, max(wmax, w)
+
+
+@nb.njit(inline="always", **JIT)
 def row_pull(
     X: np.ndarray, r: np.ndarray, nbr: np.ndarray, lo: int, hi: int, a: int
 ) -> tuple[float, float, float, float]:
@@ -298,16 +309,10 @@ def row_pull(
     summed in row order, and the row's largest w (as :func:`internal_pull`, whose sums it
     repeats exactly: the row holds the pairs in the pair loop's order, and each pair's term is
     the same up to its sign). Branch-free."""
-    f0 = f1 = f2 = 0.0
-    wmax = 0.0
+    f0 = f1 = f2 = wmax = 0.0
     for q in range(lo, hi):
         d0, d1, d2 = offset(X, a, nbr[q])
-        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
-        w = max((r[a] + r[nbr[q]]) / np.sqrt(dd) - 1.0, 0.0)
-        f0 += w * d0
-        f1 += w * d1
-        f2 += w * d2
-        wmax = max(wmax, w)
+        f0, f1, f2, wmax = _row_term(r, a, nbr[q], d0, d1, d2, f0, f1, f2, wmax)
     return f0, f1, f2, wmax
 
 
@@ -316,16 +321,10 @@ def row_pull_periodic(
     X: np.ndarray, r: np.ndarray, nbr: np.ndarray, lo: int, hi: int, a: int, box: np.ndarray
 ) -> tuple[float, float, float, float]:
     """:func:`row_pull` with minimum-image offsets in the periodic box (3,)."""
-    f0 = f1 = f2 = 0.0
-    wmax = 0.0
+    f0 = f1 = f2 = wmax = 0.0
     for q in range(lo, hi):
         d0, d1, d2 = image_offset(X, a, nbr[q], box)
-        dd = max(d0 * d0 + d1 * d1 + d2 * d2, 1e-300)
-        w = max((r[a] + r[nbr[q]]) / np.sqrt(dd) - 1.0, 0.0)
-        f0 += w * d0
-        f1 += w * d1
-        f2 += w * d2
-        wmax = max(wmax, w)
+        f0, f1, f2, wmax = _row_term(r, a, nbr[q], d0, d1, d2, f0, f1, f2, wmax)
     return f0, f1, f2, wmax
 
 
