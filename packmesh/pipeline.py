@@ -388,7 +388,7 @@ def pack(
     if geometry_source is None:
         raise InputError("give a geometry file (or a periodic box)")
     clock = _Clock()
-    params = packing_threads.within(params, threads)  # a bad thread count is refused before any work
+    params = packing_threads.within(params, threads)  # a bad thread count is refused ahead of any work
     if method is not None:
         params = replace(params, method=method)
     boundary_mod.check_overlap(overlap)  # before any work

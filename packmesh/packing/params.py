@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..errors import InputError
+from .threads import requested
 
 METHODS = ("fire", "paper")
 # What "paper" reads as the largest overlap rate molr that drives shrinking and convergence:
@@ -83,9 +84,8 @@ class PackingParameters:
                 raise InputError(f"parameter {name} must be positive, got {getattr(self, name)}")
         if min(self.relax_per_expansion, self.max_relax_per_shrink, self.max_iterations) < 1:
             raise InputError("iteration counts must be at least 1")
-        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
-                                         or self.threads < 1):
-            raise InputError(f"threads must be a whole number of at least 1, got {self.threads!r}")
+        if self.threads is not None:
+            requested(self.threads)
         if self.jam_rounds < 0:
             raise InputError(f"jam_rounds must be at least 0, got {self.jam_rounds}")
 

@@ -39,7 +39,7 @@ def available() -> int:
 def requested(threads: int | None = None) -> tuple[int | None, str]:
     """The count asked for, ``threads`` or else ``$PACKMESH_THREADS`` (None: neither), and
     where it comes from; InputError if it is not a whole number of at least 1. Does not load
-    numba, so that a bad count is refused before any work."""
+    numba, so that a bad count is refused at once, ahead of the packing."""
     where = "threads"
     if threads is None:
         text = os.environ.get(ENV, "").strip()
