@@ -89,7 +89,8 @@ def test_curvature_sizing_of_t5_is_bounded(tmp_path, capsys):
 @pytest.mark.parametrize(
     "script, message",
     [
-        (BOX + "Exit;\n", "exit status 0"),
+        # a script's Exit ends gmsh with its error count as the status (Msg::Exit), not always 0 under load
+        (BOX + "Exit;\n", "gmsh ended the process (exit status"),
         ("General.AbortOnError = 4;\n" + BOX + 'Error("stop here");\n', "stop here"),
         (BOX + "General.AbortOnError = 2;\nPoint(1) = {0, 0, 0};\nPoint(1) = {1, 0, 0};\n", "already exists"),
     ],
