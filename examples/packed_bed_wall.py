@@ -19,8 +19,10 @@ Correlations compared (spheres in circular tubes):
   then a damped oscillation of period a little under one diameter, flat beyond about 4-5
   diameters. The table gives the measured profile's first minimum and maximum.
 
-(Dixon's constants and the profile's features are quoted from memory of the papers, not
-re-checked against their text here.)
+(Dixon's paper is not at hand here; its constants agree with two independent quotations of it
+in public code, one citing it as reproduced in Eppinger et al. (2011), eq. 5, and Hamzah et al.
+(2020), eq. 17, the other giving eps = 0.4198 at D/d = 6. The profile's features are quoted from
+memory of the papers.)
 
     python examples/packed_bed_wall.py                        # D/d 3 5 8 12 20, 12 d long
     python examples/packed_bed_wall.py --length 30 --seeds 0 1 2 --out out/bed_wall
