@@ -61,7 +61,10 @@ def bounding_spheres(T: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.column_stack([c, rho + pad, n]))
 
 
-@nb.njit(inline="always", **JIT)
+# compiled once and called (numba inlines an inline="always" function at its IR level into every
+# caller: this one and sphere_wall, inlined into the FIRE loop, added half a minute to the engine's
+# first compile and nothing measurable to its speed)
+@nb.njit(**JIT)
 def closest_point(T: np.ndarray, t: int, p0: float, p1: float, p2: float) -> tuple[float, float, float, int]:
     """The point of triangle T[t] (corners T[t, c, :]) nearest to (p0, p1, p2), and its region
     (FACE, EDGE or VERTEX), by the Voronoi regions of the corners, edges and face (Ericson,
@@ -169,7 +172,8 @@ def _counted(T: np.ndarray, S: np.ndarray, wt: np.ndarray, lo: int, hi: int, p: 
     return True
 
 
-@nb.njit(inline="always", **JIT)
+# compiled once and called, as closest_point
+@nb.njit(**JIT)
 def sphere_wall(
     X: np.ndarray, r: np.ndarray, T: np.ndarray, S: np.ndarray, wt: np.ndarray, lo: int, hi: int, a: int,
     escaped: np.ndarray, f0: float, f1: float, f2: float,
