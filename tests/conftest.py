@@ -57,3 +57,44 @@ def gmsh_export(geo: Path, out: Path, size: float | None = None) -> Path:
 @pytest.fixture(scope="session")
 def bracket_stl(tmp_path_factory, geometries) -> Path:
     return gmsh_export(geometries / "bracket.geo", tmp_path_factory.mktemp("stl") / "bracket.stl", 0.05)
+
+
+# The slowest tests (seconds of one, in a fresh-clone CI run), started first and shared out
+# between the xdist workers: run in collection order, the longest of them began near the end and
+# kept one worker busy for a minute after the other had finished.
+SLOW_FIRST = {
+    "tests/test_examples.py::test_benchmark_quick": 110,
+    "tests/test_table1.py::test_reduced_table1_shape[civil_structure]": 60,
+    "tests/test_examples.py::test_packed_bed_wall_small": 54,
+    "tests/test_threads.py::test_npz_identical_on_1_2_and_4_threads": 40,
+    "tests/test_smooth_wall.py::test_container_with_holes": 30,
+    "tests/test_examples.py::test_graded_rbffd_beats_uniform_at_equal_node_count": 28,
+    "tests/test_table1.py::test_reduced_table1_shape[button]": 27,
+    "tests/test_examples.py::test_benchmark_sized_rows_beside_uniform": 25,
+    "tests/test_members.py::test_every_member_of_a_two_storey_tower_jams[2]": 24,
+    "tests/test_metrics.py::test_wall_profile_of_simple_cubic_lattice": 22,
+    "tests/test_examples.py::test_benchmark_repeat_keeps_fastest_of_identical_runs": 21,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under xdist's load scheduling (each worker first gets a chunk of len(items) / workers / 4
+    consecutive tests), put the slow tests at the start of the workers' first chunks, the
+    longest first, each to the worker with the fewest seconds so far."""
+    workers = int(getattr(config, "workerinput", {}).get("workercount", 0))
+    slow = sorted((it for it in items if it.nodeid in SLOW_FIRST), key=lambda it: -SLOW_FIRST[it.nodeid])
+    if workers < 2 or not slow:
+        return
+    rest = [it for it in items if it.nodeid not in SLOW_FIRST]
+    chunk = max(len(items) // workers // 4, 2)
+    load, share = [0] * workers, [[] for _ in range(workers)]
+    for it in slow:
+        k = load.index(min(load))
+        load[k] += SLOW_FIRST[it.nodeid]
+        share[k].append(it)
+    ordered = []
+    for k in range(workers):
+        take = chunk - len(share[k])
+        ordered += share[k] + rest[:take]
+        rest = rest[take:]
+    items[:] = ordered + rest
