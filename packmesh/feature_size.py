@@ -30,9 +30,11 @@ interior layers need t >= (m + 1) h. Two interior layers need t >= 3 h; k = :dat
 to the nearest source: under 25 % of a_j across a plate) and for the common scale the engine
 applies at a fixed n.
 
-The minimum over the sources is exact and found with k-d trees: sources are grouped in
-levels of nearly equal size, and in each level the k nearest sources of a point settle it as
-soon as the level's smallest size plus g times the k-th distance reaches the best value found.
+The minimum over the sources is exact and found in compiled loops (:mod:`packmesh.field_kernels`):
+the sources are bucketed in cubes of half the cap's side, and each cube keeps the sources that
+can matter inside it, sorted by their value at its centre, so that a point scans a short prefix
+of its cube's list (where those lists would take too much memory, a point searches the cubes
+around it in rings, each cube skipped unless its smallest size could lower the value found).
 """
 
 from __future__ import annotations
@@ -80,11 +82,11 @@ _CANDIDATES_PER_RADIUS = 4.0
 _CHUNK = 20000
 # The R2 sequence's steps (1 / g, 1 / g^2 for the plastic number g).
 _R2 = (0.7548776662466927, 0.5698402909980532)
-# Nearest sources searched first per point and level (more where that is not provably enough),
-# and the relative width of a level of source sizes.
-_NEIGHBOURS = 4
-_MAX_NEIGHBOURS = 256
-_LEVEL_WIDTH = 0.1
+# The most cells along an axis of the grid the field's sources are bucketed in.
+_MAX_CELLS = 128
+_CELL_OVER_CAP = 0.5
+# The most entries of the field's per-cell source lists (16 bytes each).
+_MAX_LISTED = 8_000_000
 
 
 @dataclass(frozen=True)
@@ -275,52 +277,63 @@ def wall_thickness(wall: Wall, limit: float, spacing: float, floor: float = 0.0)
 
 
 class _GradedMinimum:
-    """h(x) = min(cap, min_j (a_j + g |x - c_j|)) for sources c_j (s, 3) with sizes a_j (s,).
+    """h(x) = min(cap, min_j (a_j + g |x - c_j|)) for sources c_j (s, 3) with sizes a_j (s,),
+    exact, in compiled loops (:mod:`packmesh.field_kernels`).
 
-    The sources are split into levels of sizes within a factor 1 + :data:`_LEVEL_WIDTH`; in a
-    level, the k nearest sources of x give the exact minimum as soon as the level's smallest
-    size plus g times the k-th distance is not below the best value found (k grows until it is).
-    Levels are visited from the finest; a level whose smallest size is above a point's best
-    value cannot lower it.
+    The sources are bucketed in a grid of cubes of side ``cap`` / 2 (at most
+    :data:`_MAX_CELLS` along an axis) over the box ``lo``, ``hi`` (3,) and the sources. Each
+    cell keeps the sources that can give a value below an upper bound of h over the cell (h at
+    its centre plus g times its half diagonal), sorted by their value at the centre; a point
+    in the cell scans that list until no further source can lower its value. Points outside
+    the grid, and every point where the lists would hold more than :data:`_MAX_LISTED` sources
+    in all (their memory), search the cells around them in rings.
     """
 
-    def __init__(self, centres: np.ndarray, sizes: np.ndarray, grading: float, cap: float):
+    def __init__(self, centres: np.ndarray, sizes: np.ndarray, grading: float, cap: float,
+                 lo: np.ndarray | None = None, hi: np.ndarray | None = None):
+        from .field_kernels import bucket, candidate_counts, candidates, graded_minimum
+
         self.g, self.cap = float(grading), float(cap)
-        self.levels: list[tuple[float, np.ndarray, cKDTree]] = []
-        if len(sizes) == 0:
+        self.centres = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
+        self.sizes = np.ascontiguousarray(sizes, dtype=np.float64).reshape(-1)
+        if len(self.sizes) == 0:
             return
-        level = np.floor(np.log(sizes / sizes.min()) / math.log1p(_LEVEL_WIDTH)).astype(np.int64)
-        for lv in np.unique(level):
-            sel = level == lv
-            self.levels.append((float(sizes[sel].min()), sizes[sel], cKDTree(centres[sel])))
+        low = self.centres.min(0) if lo is None else np.minimum(self.centres.min(0), lo)
+        high = self.centres.max(0) if hi is None else np.maximum(self.centres.max(0), hi)
+        self.cell = max(_CELL_OVER_CAP * self.cap, float((high - low).max()) / _MAX_CELLS)
+        self.origin = np.ascontiguousarray(low, dtype=np.float64)
+        self.shape = np.floor((high - low) / self.cell).astype(np.int64) + 1
+        self.smallest = float(self.sizes.min())
+        self.start, self.order, self.low = bucket(self.centres, self.sizes, self.origin, self.cell, self.shape)
+        ijk = np.stack(np.meshgrid(*[np.arange(k) for k in self.shape], indexing="ij"), axis=-1).reshape(-1, 3)
+        mid = self.origin + (ijk + 0.5) * self.cell
+        at_mid = graded_minimum(np.ascontiguousarray(mid), self.centres, self.sizes, self.start, self.order,
+                                self.low, self.origin, self.cell, self.shape, self.g, self.cap, self.smallest)
+        bound = np.minimum(self.cap, at_mid + self.g * self.cell * 0.5 * math.sqrt(3.0))
+        grid = (self.centres, self.sizes, self.start, self.order, self.low, self.origin, self.cell, self.shape,
+                self.g, self.smallest, bound)
+        offsets = candidate_counts(*grid)
+        self.lists = None
+        if offsets[-1] <= _MAX_LISTED:
+            self.lists = (offsets, *candidates(*grid, offsets))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
-        best = np.full(len(x), self.cap)
-        for low, sizes, tree in self.levels:
-            todo = np.flatnonzero(best > low)
-            if len(todo) == 0:
-                break
-            k = min(_NEIGHBOURS, len(sizes))
-            reach = (self.cap - low) / self.g
-            while len(todo) and k <= _MAX_NEIGHBOURS:
-                d, idx = tree.query(x[todo], k=k, distance_upper_bound=reach)
-                d, idx = d.reshape(len(todo), k), idx.reshape(len(todo), k)
-                hit = np.isfinite(d)
-                value = np.where(hit, sizes[np.where(hit, idx, 0)] + self.g * np.where(hit, d, 0.0), np.inf)
-                best[todo] = np.minimum(best[todo], value.min(axis=1))
-                # every source beyond the k-th is at least low + g d_k
-                done = ~hit[:, -1] | (low + self.g * d[:, -1] >= best[todo]) | (k == len(sizes))
-                todo = todo[~done]
-                k = min(4 * k, len(sizes)) if k < len(sizes) else _MAX_NEIGHBOURS + 1
-            # points with many sources at nearly one distance (the axis of a thin tube): every
-            # source that could still lower them, point by point
-            for i in todo:
-                near = tree.query_ball_point(x[i], (best[i] - low) / self.g)
-                if near:
-                    best[i] = min(best[i], float(np.min(sizes[near] + self.g * np.linalg.norm(
-                        tree.data[near] - x[i], axis=1))))
-        return best
+        x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, 3)
+        if len(self.sizes) == 0:
+            return np.full(len(x), self.cap)
+        from .field_kernels import graded_minimum, listed_minimum
+
+        if self.lists is None:
+            return graded_minimum(x, self.centres, self.sizes, self.start, self.order, self.low, self.origin,
+                                  self.cell, self.shape, self.g, self.cap, self.smallest)
+        inside = np.ones(len(x), dtype=bool)
+        out = listed_minimum(x, self.centres, self.sizes, *self.lists, self.origin, self.cell, self.shape,
+                             self.g, self.cap, inside)
+        if not inside.all():
+            far = np.ascontiguousarray(x[~inside])
+            out[~inside] = graded_minimum(far, self.centres, self.sizes, self.start, self.order, self.low,
+                                          self.origin, self.cell, self.shape, self.g, self.cap, self.smallest)
+        return out
 
 
 class _Floored:
@@ -358,11 +371,12 @@ def auto_field(container: Container, diameter: float, k: float = K_LAYERS, gradi
     thin = np.flatnonzero(a < top)
     centres = np.concatenate([wt.points[thin] - f * wt.thickness[thin, None] * wt.normals[thin] for f in _CHORD])
     sizes = np.tile(a[thin], len(_CHORD))
-    field = _GradedMinimum(centres, sizes, grading, top)
+    box = container.bbox
+    field = _GradedMinimum(centres, sizes, grading, top, *box)
     cap, floor = (diameter, floor_size) if fit is None else fit(field, diameter, top)
     cap, floor = min(top, max(diameter, float(cap))), min(float(cap), max(floor_size, float(floor)))
     if cap < top:
-        field = _GradedMinimum(centres, sizes, grading, cap)
+        field = _GradedMinimum(centres, sizes, grading, cap, *box)
     if floor > floor_size:
         field = _Floored(field, floor)
     info = {

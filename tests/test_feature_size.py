@@ -101,13 +101,22 @@ def test_grading_rate_holds(tee, tee_field):
     assert np.max(dh / np.linalg.norm(x - y, axis=1)) > 0.5 * fs.GRADING
 
 
-def test_evaluation_is_the_exact_minimum_over_sources(tee, tee_field):
+@pytest.mark.parametrize("listed", [True, False])
+def test_evaluation_is_the_exact_minimum_over_sources(tee, tee_field, listed, monkeypatch):
+    """Both compiled searches (the cells' sorted lists, and the rings where the lists would be
+    too large or the point lies outside the grid) give the brute-force minimum."""
     graded = tee_field.function
-    centres = np.concatenate([tree.data for _, _, tree in graded.levels])
-    a = np.concatenate([s for _, s, _ in graded.levels])
-    p = tee.sample(400, np.random.default_rng(4))
-    brute = np.minimum(D, (a[None, :] + fs.GRADING * np.linalg.norm(p[:, None] - centres[None], axis=2)).min(1))
-    assert np.allclose(tee_field(p), brute, rtol=0, atol=1e-14)
+    if not listed:
+        monkeypatch.setattr(fs, "_MAX_LISTED", 0)
+    field = fs._GradedMinimum(graded.centres, graded.sizes, fs.GRADING, D, *tee.bbox)
+    assert (field.lists is not None) == listed
+    rng = np.random.default_rng(4)
+    outside = rng.uniform(-1.0, 3.0, size=(200, 3))
+    p = np.concatenate([tee.sample(400, rng), outside])
+    brute = np.minimum(D, (field.sizes[None, :] + fs.GRADING * np.linalg.norm(
+        p[:, None] - field.centres[None], axis=2)).min(1))
+    assert np.allclose(field(p), brute, rtol=0, atol=1e-14)
+    assert np.array_equal(field(p), tee_field(p))
 
 
 def test_field_is_deterministic_and_bounded(tee):
