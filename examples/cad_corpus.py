@@ -1,5 +1,6 @@
 """Pack every file of the CAD corpus (../shared/cad-corpus) and print one row per file: outcome,
-n, density, mean coordination Z, seconds, and the reason of a refusal; writes a JSON report.
+n, density, mean coordination Z, the rattler share (spheres with fewer than 4 contacts) and the
+mean coordination of the others, seconds, and the reason of a refusal; writes a JSON report.
 
     python examples/cad_corpus.py [-n 1000] [--size auto] [--geometries] [--corpus DIR] [--json F]
 
@@ -15,8 +16,13 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 import packmesh
 from packmesh.errors import PackmeshError
+
+# A sphere with fewer contacts than this carries no load (a rattler), as the report counts it.
+RATTLER_BELOW = 4
 
 SUFFIXES = {".stl", ".step", ".stp", ".iges", ".igs", ".brep"}
 
@@ -43,23 +49,32 @@ def run_one(path: Path, n: int, seed: int = 0, size: str | None = None) -> dict:
     t0 = time.perf_counter()
     row = {"file": path.name, "n": n}
     try:
-        rep = packmesh.pack(path, n, seed=seed, size=size).report
+        result = packmesh.pack(path, n, seed=seed, size=size)
+        rep, z = result.report, np.asarray(result.contacts_per_sphere)
+        loaded = z >= RATTLER_BELOW
         row.update(outcome="packed" if rep["converged"] else "not converged", density=rep["packing_density"],
-                   z=rep["mean_coordination"], n_outside=rep["n_outside"], repairs=rep["repairs"], reason="")
+                   z=rep["mean_coordination"], rattlers=float(np.mean(~loaded)),
+                   z_loaded=float(z[loaded].mean()) if loaded.any() else None, n_outside=rep["n_outside"],
+                   repairs=rep["repairs"], reason="")
     except PackmeshError as exc:
         reason = str(exc).splitlines()[0].replace(str(path), path.name)
-        row.update(outcome="refused", density=None, z=None, n_outside=None, repairs=[], reason=reason)
+        row.update(outcome="refused", density=None, z=None, rattlers=None, z_loaded=None, n_outside=None,
+                   repairs=[], reason=reason)
     row["seconds"] = round(time.perf_counter() - t0, 2)
     return row
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| file | outcome | n | density | Z | seconds | reason / repairs |", "|---|---|---|---|---|---|---|"]
+    lines = ["| file | outcome | n | density | Z | rattlers | Z non-rattlers | seconds | reason / repairs |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         dens = "-" if r["density"] is None else f"{r['density']:.3f}"
         z = "-" if r["z"] is None else f"{r['z']:.2f}"
+        rat = "-" if r.get("rattlers") is None else f"{100 * r['rattlers']:.0f} %"
+        zl = "-" if r.get("z_loaded") is None else f"{r['z_loaded']:.2f}"
         note = r["reason"].removeprefix(f"{r['file']}: ") or "; ".join(r["repairs"])
-        lines.append(f"| {r['file']} | {r['outcome']} | {r['n']} | {dens} | {z} | {r['seconds']:.1f} | {note} |")
+        lines.append(f"| {r['file']} | {r['outcome']} | {r['n']} | {dens} | {z} | {rat} | {zl} | {r['seconds']:.1f} "
+                     f"| {note} |")
     return "\n".join(lines)
 
 

@@ -128,20 +128,25 @@ def trapped_share(t: np.ndarray, a: np.ndarray, facing: np.ndarray, r_b, volume:
 
 def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given: bool = True) -> None:
     """Refuse, before packing, a container whose slabs too thin for the spheres (facing walls
-    closer than ``_SLAB_RADII`` boundary radii) would trap more than ``MAX_REMOVED_SHARE`` of
-    the seeded spheres between their wall layers: the run frees no more than that share.
+    closer than ``_SLAB_RADII`` boundary radii, ``_FIT_RADII`` local ones with a size field)
+    would trap more than ``MAX_REMOVED_SHARE`` of the seeded spheres between their wall layers:
+    the run frees no more than that share.
     ``radius``: the boundary spheres' one radius, or their local radius at (m, 3) wall points (a
     size field, which is what lets a thin part pack: each wall sample is held to its own
     radius). The message gives the slabs' thickness and the largest radius (or the factor on the
     local radii) and, where n was given (``n_given``), the smallest n that fit."""
     local = callable(radius)
+    # with a size field the spheres that reach a slab come from around it, up to the grading
+    # rate coarser: slabs count up to the fit bound (angle_block.STL under --size auto at -n 2000
+    # traps more than the share at an estimated 1.4 % by the equal-sphere bound)
+    bound = _FIT_RADII if local else _SLAB_RADII
     t, a, p, facing = local_thickness(container, _FIT_RADII * (1.0 if local else radius), rng,
                                       radius if local else None)
     r_b = np.asarray(radius(p), dtype=np.float64) if local else radius
-    share = trapped_share(t, a, facing, r_b, container.volume)
+    share = trapped_share(t, a, facing, r_b, container.volume, bound)
     if share <= MAX_REMOVED_SHARE:
         return
-    slab = facing & (t < _SLAB_RADII * r_b)
+    slab = facing & (t < bound * r_b)
     weight = np.where(slab, a * np.where(slab, t, 0.0), 0.0)
     order = np.argsort(t)
     typical = float(t[order][np.searchsorted(np.cumsum(weight[order]), 0.5 * weight.sum())])
@@ -157,12 +162,12 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
             if trapped_share(t, a, facing, f * r_b, container.volume, _FIT_RADII) <= 0.5 * MAX_REMOVED_SHARE]
     more = f"-n {math.ceil(n / fits[0] ** 3)} or more" if fits and n_given else None
     if local:
-        need = _SLAB_RADII * float(np.median(r_b[slab] if slab.any() else r_b))
+        need = bound * float(np.median(r_b[slab] if slab.any() else r_b))
         fit = (f"sizes {fits[0]:.2g} times these or less ({more}) would fit" if more else
                f"sizes {fits[0]:.2g} times these or less would fit" if fits else "no smaller sizes fit")
         raise GeometryError(
             f"{container.source}: too thin for the local sphere sizes: {where}{trapped} (a sphere needs "
-            f"{need:.3g}, {_SLAB_RADII:.1f} local radii, between the wall layers); {fit}"
+            f"{need:.3g}, {bound:.1f} local radii, between the wall layers); {fit}"
         )
     fit = (f"spheres of radius {fits[0] * radius:.3g} or less ({more}) would fit, or --size auto grades them"
            if more else "--size auto grades the spheres to the slabs")
