@@ -87,6 +87,10 @@ _MAX_CELLS = 128
 _CELL_OVER_CAP = 0.5
 # The most entries of the field's per-cell source lists (16 bytes each).
 _MAX_LISTED = 8_000_000
+# The ring search's blocks: sources of one of _BLOCK_SPLIT^3 sub-cubes of a cell, at most
+# _BLOCK_SOURCES each, skipped as a whole where their bounding box is too far to matter.
+_BLOCK_SPLIT = 8
+_BLOCK_SOURCES = 16
 
 
 @dataclass(frozen=True)
@@ -291,7 +295,7 @@ class _GradedMinimum:
 
     def __init__(self, centres: np.ndarray, sizes: np.ndarray, grading: float, cap: float,
                  lo: np.ndarray | None = None, hi: np.ndarray | None = None):
-        from .field_kernels import bucket, candidate_counts, candidates, graded_minimum
+        from .field_kernels import blocks, bucket, candidate_counts, candidates
 
         self.g, self.cap = float(grading), float(cap)
         self.centres = np.ascontiguousarray(centres, dtype=np.float64).reshape(-1, 3)
@@ -305,10 +309,11 @@ class _GradedMinimum:
         self.shape = np.floor((high - low) / self.cell).astype(np.int64) + 1
         self.smallest = float(self.sizes.min())
         self.start, self.order, self.low = bucket(self.centres, self.sizes, self.origin, self.cell, self.shape)
+        self.blocks = blocks(self.centres, self.sizes, self.start, self.order, self.origin, self.cell, self.shape,
+                             _BLOCK_SPLIT, _BLOCK_SOURCES)
         ijk = np.stack(np.meshgrid(*[np.arange(k) for k in self.shape], indexing="ij"), axis=-1).reshape(-1, 3)
         mid = self.origin + (ijk + 0.5) * self.cell
-        at_mid = graded_minimum(np.ascontiguousarray(mid), self.centres, self.sizes, self.start, self.order,
-                                self.low, self.origin, self.cell, self.shape, self.g, self.cap, self.smallest)
+        at_mid = self._rings(np.ascontiguousarray(mid))
         bound = np.minimum(self.cap, at_mid + self.g * self.cell * 0.5 * math.sqrt(3.0))
         grid = (self.centres, self.sizes, self.start, self.order, self.low, self.origin, self.cell, self.shape,
                 self.g, self.smallest, bound)
@@ -321,19 +326,23 @@ class _GradedMinimum:
         x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, 3)
         if len(self.sizes) == 0:
             return np.full(len(x), self.cap)
-        from .field_kernels import graded_minimum, listed_minimum
+        from .field_kernels import listed_minimum
 
         if self.lists is None:
-            return graded_minimum(x, self.centres, self.sizes, self.start, self.order, self.low, self.origin,
-                                  self.cell, self.shape, self.g, self.cap, self.smallest)
+            return self._rings(x)
         inside = np.ones(len(x), dtype=bool)
         out = listed_minimum(x, self.centres, self.sizes, *self.lists, self.origin, self.cell, self.shape,
                              self.g, self.cap, inside)
         if not inside.all():
-            far = np.ascontiguousarray(x[~inside])
-            out[~inside] = graded_minimum(far, self.centres, self.sizes, self.start, self.order, self.low,
-                                          self.origin, self.cell, self.shape, self.g, self.cap, self.smallest)
+            out[~inside] = self._rings(np.ascontiguousarray(x[~inside]))
         return out
+
+    def _rings(self, x: np.ndarray) -> np.ndarray:
+        """(m,) h at the (m, 3) points x by the ring search."""
+        from .field_kernels import graded_minimum
+
+        return graded_minimum(x, self.centres, self.sizes, self.order, self.low, *self.blocks, self.origin,
+                              self.cell, self.shape, self.g, self.cap, self.smallest)
 
 
 class _Floored:

@@ -42,6 +42,62 @@ def bucket(centres: np.ndarray, sizes: np.ndarray, origin: np.ndarray, cell: flo
     return start, order, low
 
 
+@nb.njit(**JIT)
+def blocks(centres: np.ndarray, sizes: np.ndarray, start: np.ndarray, order: np.ndarray, origin: np.ndarray,
+           cell: float, shape: np.ndarray, split: int, most: int):
+    """Each cell's sources (``order``, reordered in place) grouped in blocks of at most ``most``
+    sources of one sub-cell (``split`` sub-cells along an axis): (first (cells + 1,) block of
+    each cell, bounds (B + 1,) offsets of the blocks into ``order``, box (B, 6) each block's
+    bounding box (lower, upper corner), low (B,) its smallest size)."""
+    ny, nz = shape[1], shape[2]
+    cells = len(start) - 1
+    sub = np.empty(len(order), dtype=np.int64)
+    for c in range(cells):
+        a, b = start[c], start[c + 1]
+        lo0 = origin[0] + (c // (ny * nz)) * cell
+        lo1 = origin[1] + ((c // nz) % ny) * cell
+        lo2 = origin[2] + (c % nz) * cell
+        for t in range(a, b):
+            j = order[t]
+            k0 = min(max(int((centres[j, 0] - lo0) / cell * split), 0), split - 1)
+            k1 = min(max(int((centres[j, 1] - lo1) / cell * split), 0), split - 1)
+            k2 = min(max(int((centres[j, 2] - lo2) / cell * split), 0), split - 1)
+            sub[t] = (k0 * split + k1) * split + k2
+        if b - a > 1:
+            rank = np.argsort(sub[a:b], kind="mergesort")
+            order[a:b] = order[a:b][rank]
+            sub[a:b] = sub[a:b][rank]
+    first = np.zeros(cells + 1, dtype=np.int64)
+    cuts = np.empty(len(order) + 1, dtype=np.int64)
+    count = 0
+    for c in range(cells):
+        first[c] = count
+        t = start[c]
+        while t < start[c + 1]:
+            cuts[count] = t
+            count += 1
+            u = t + 1
+            while u < start[c + 1] and u - t < most and sub[u] == sub[t]:
+                u += 1
+            t = u
+    first[cells] = count
+    cuts[count] = len(order)
+    bounds = cuts[:count + 1].copy()
+    box = np.empty((count, 6))
+    low = np.empty(count)
+    for q in range(count):
+        box[q, :3] = np.inf
+        box[q, 3:] = -np.inf
+        low[q] = np.inf
+        for t in range(bounds[q], bounds[q + 1]):
+            j = order[t]
+            for d in range(3):
+                box[q, d] = min(box[q, d], centres[j, d])
+                box[q, 3 + d] = max(box[q, 3 + d], centres[j, d])
+            low[q] = min(low[q], sizes[j])
+    return first, bounds, box, low
+
+
 @nb.njit(inline="always", **JIT)
 def _gap(x: float, lo: float, hi: float) -> float:
     """The distance from x to the interval [lo, hi]."""
@@ -53,16 +109,17 @@ def _gap(x: float, lo: float, hi: float) -> float:
 
 
 @nb.njit(**JIT)
-def graded_minimum(x: np.ndarray, centres: np.ndarray, sizes: np.ndarray, start: np.ndarray, order: np.ndarray,
-                   low: np.ndarray, origin: np.ndarray, cell: float, shape: np.ndarray, grading: float,
-                   cap: float, smallest: float) -> np.ndarray:
+def graded_minimum(x: np.ndarray, centres: np.ndarray, sizes: np.ndarray, order: np.ndarray, low: np.ndarray,
+                   first: np.ndarray, bounds: np.ndarray, box: np.ndarray, block_low: np.ndarray,
+                   origin: np.ndarray, cell: float, shape: np.ndarray, grading: float, cap: float,
+                   smallest: float) -> np.ndarray:
     """(m,) h at the points x (m, 3) (see the module docstring).
 
     The cells are visited in rings of growing Chebyshev index distance k around the point's
     cell; every cell of ring k lies at least (k - 1) cells from the point, so the rings stop
     once ``smallest`` (the smallest size) plus g times that reaches the best value found. A
-    cell is searched only if its smallest size plus g times its distance from the point is
-    below the best value.
+    cell, and in it a block of sources (:func:`blocks`), is searched only if its smallest size
+    plus g times its distance from the point is below the best value.
     """
     nx, ny, nz = shape[0], shape[1], shape[2]
     out = np.empty(len(x))
@@ -92,12 +149,18 @@ def graded_minimum(x: np.ndarray, centres: np.ndarray, sizes: np.ndarray, start:
                             c = (i0 * ny + i1) * nz + i2
                             g2 = _gap(pz, origin[2] + i2 * cell, origin[2] + (i2 + 1) * cell)
                             if low[c] + grading * math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) < best:
-                                for t in range(start[c], start[c + 1]):
-                                    j = order[t]
-                                    dx, dy, dz = px - centres[j, 0], py - centres[j, 1], pz - centres[j, 2]
-                                    v = sizes[j] + grading * math.sqrt(dx * dx + dy * dy + dz * dz)
-                                    if v < best:
-                                        best = v
+                                for q in range(first[c], first[c + 1]):
+                                    h0 = _gap(px, box[q, 0], box[q, 3])
+                                    h1 = _gap(py, box[q, 1], box[q, 4])
+                                    h2 = _gap(pz, box[q, 2], box[q, 5])
+                                    if block_low[q] + grading * math.sqrt(h0 * h0 + h1 * h1 + h2 * h2) >= best:
+                                        continue
+                                    for t in range(bounds[q], bounds[q + 1]):
+                                        j = order[t]
+                                        dx, dy, dz = px - centres[j, 0], py - centres[j, 1], pz - centres[j, 2]
+                                        v = sizes[j] + grading * math.sqrt(dx * dx + dy * dy + dz * dz)
+                                        if v < best:
+                                            best = v
                         i2 += step
         out[p] = best
     return out
