@@ -82,9 +82,10 @@ _CANDIDATES_PER_RADIUS = 4.0
 _CHUNK = 20000
 # The R2 sequence's steps (1 / g, 1 / g^2 for the plastic number g).
 _R2 = (0.7548776662466927, 0.5698402909980532)
-# The most cells along an axis of the grid the field's sources are bucketed in.
-_MAX_CELLS = 128
+# The side of the cells the field's sources are bucketed in, over the cap (a point's value is
+# settled within (cap - smallest size) / g, a few cells), and the most cells along an axis.
 _CELL_OVER_CAP = 0.5
+_MAX_CELLS = 128
 # The most entries of the field's per-cell source lists (16 bytes each).
 _MAX_LISTED = 8_000_000
 # The ring search's blocks: sources of one of _BLOCK_SPLIT^3 sub-cubes of a cell, at most

@@ -170,3 +170,32 @@ def test_with_too_small_an_n_the_finest_sections_coarsen_first(tee):
     assert info["min_size"] > FIN / fs.K_LAYERS
     assert plan.scale == pytest.approx(1.0, abs=0.03)
     assert plan.diameter(np.array([[1.5, 0.5, 0.5]]))[0] == pytest.approx(info["min_size"])
+
+
+def _corpus_file(name: str):
+    from pathlib import Path
+
+    for folder in Path(__file__).resolve().parents:
+        candidate = folder / "shared" / "cad-corpus" / name
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+ANGLE_BLOCK = _corpus_file("angle_block.STL")
+
+
+@pytest.mark.skipif(ANGLE_BLOCK is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
+def test_angle_block_at_too_small_an_n_is_refused_before_packing_with_the_n_that_fits():
+    """At -n 2000 the floor of angle_block's field rises to about the uniform spacing, and its
+    slabs (about 3.4 local radii thick) trap more spheres than a run may remove: the thickness
+    check refuses it in one line, naming an n above 2000, before any boundary sphere is placed."""
+    import packmesh
+    from packmesh.errors import GeometryError
+
+    with pytest.raises(GeometryError) as err:
+        packmesh.pack(ANGLE_BLOCK, 2000, seed=0, size="auto")
+    msg = str(err.value)
+    assert "\n" not in msg and "angle_block.STL" in msg and "too thin for the local sphere sizes" in msg
+    suggested = int(msg.split("(-n ")[1].split(" ")[0])
+    assert suggested > 2000
