@@ -101,13 +101,22 @@ def test_grading_rate_holds(tee, tee_field):
     assert np.max(dh / np.linalg.norm(x - y, axis=1)) > 0.5 * fs.GRADING
 
 
-def test_evaluation_is_the_exact_minimum_over_sources(tee, tee_field):
+@pytest.mark.parametrize("listed", [True, False])
+def test_evaluation_is_the_exact_minimum_over_sources(tee, tee_field, listed, monkeypatch):
+    """Both compiled searches (the cells' sorted lists, and the rings where the lists would be
+    too large or the point lies outside the grid) give the brute-force minimum."""
     graded = tee_field.function
-    centres = np.concatenate([tree.data for _, _, tree in graded.levels])
-    a = np.concatenate([s for _, s, _ in graded.levels])
-    p = tee.sample(400, np.random.default_rng(4))
-    brute = np.minimum(D, (a[None, :] + fs.GRADING * np.linalg.norm(p[:, None] - centres[None], axis=2)).min(1))
-    assert np.allclose(tee_field(p), brute, rtol=0, atol=1e-14)
+    if not listed:
+        monkeypatch.setattr(fs, "_MAX_LISTED", 0)
+    field = fs._GradedMinimum(graded.centres, graded.sizes, fs.GRADING, D, *tee.bbox)
+    assert (field.lists is not None) == listed
+    rng = np.random.default_rng(4)
+    outside = rng.uniform(-1.0, 3.0, size=(200, 3))
+    p = np.concatenate([tee.sample(400, rng), outside])
+    brute = np.minimum(D, (field.sizes[None, :] + fs.GRADING * np.linalg.norm(
+        p[:, None] - field.centres[None], axis=2)).min(1))
+    assert np.allclose(field(p), brute, rtol=0, atol=1e-14)
+    assert np.array_equal(field(p), tee_field(p))
 
 
 def test_field_is_deterministic_and_bounded(tee):
@@ -161,3 +170,32 @@ def test_with_too_small_an_n_the_finest_sections_coarsen_first(tee):
     assert info["min_size"] > FIN / fs.K_LAYERS
     assert plan.scale == pytest.approx(1.0, abs=0.03)
     assert plan.diameter(np.array([[1.5, 0.5, 0.5]]))[0] == pytest.approx(info["min_size"])
+
+
+def _corpus_file(name: str):
+    from pathlib import Path
+
+    for folder in Path(__file__).resolve().parents:
+        candidate = folder / "shared" / "cad-corpus" / name
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+ANGLE_BLOCK = _corpus_file("angle_block.STL")
+
+
+@pytest.mark.skipif(ANGLE_BLOCK is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
+def test_angle_block_at_too_small_an_n_is_refused_before_packing_with_the_n_that_fits():
+    """At -n 2000 the floor of angle_block's field rises to about the uniform spacing, and its
+    slabs (about 3.4 local radii thick) trap more spheres than a run may remove: the thickness
+    check refuses it in one line, naming an n above 2000, before any boundary sphere is placed."""
+    import packmesh
+    from packmesh.errors import GeometryError
+
+    with pytest.raises(GeometryError) as err:
+        packmesh.pack(ANGLE_BLOCK, 2000, seed=0, size="auto")
+    msg = str(err.value)
+    assert "\n" not in msg and "angle_block.STL" in msg and "too thin for the local sphere sizes" in msg
+    suggested = int(msg.split("(-n ")[1].split(" ")[0])
+    assert suggested > 2000
