@@ -94,7 +94,7 @@ def pytest_collection_modifyitems(config, items):
         share[k].append(it)
     ordered = []
     for k in range(workers):
-        take = chunk - len(share[k])
+        take = max(chunk - len(share[k]), 0)
         ordered += share[k] + rest[:take]
         rest = rest[take:]
     items[:] = ordered + rest
