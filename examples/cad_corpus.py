@@ -20,9 +20,7 @@ import numpy as np
 
 import packmesh
 from packmesh.errors import PackmeshError
-
-# A sphere with fewer contacts than this carries no load (a rattler), as the report counts it.
-RATTLER_BELOW = 4
+from packmesh.metrics.periodic import RATTLER_CONTACTS
 
 SUFFIXES = {".stl", ".step", ".stp", ".iges", ".igs", ".brep"}
 
@@ -51,9 +49,9 @@ def run_one(path: Path, n: int, seed: int = 0, size: str | None = None) -> dict:
     try:
         result = packmesh.pack(path, n, seed=seed, size=size)
         rep, z = result.report, np.asarray(result.contacts_per_sphere)
-        loaded = z >= RATTLER_BELOW
+        loaded = z >= RATTLER_CONTACTS
         row.update(outcome="packed" if rep["converged"] else "not converged", density=rep["packing_density"],
-                   z=rep["mean_coordination"], rattlers=float(np.mean(~loaded)),
+                   z=rep["mean_coordination"], rattlers=rep["rattler_fraction"],
                    z_loaded=float(z[loaded].mean()) if loaded.any() else None, n_outside=rep["n_outside"],
                    repairs=rep["repairs"], reason="")
     except PackmeshError as exc:
