@@ -73,6 +73,13 @@ _SPREAD_ITERATIONS = 30
 # spread out unevenly).
 _SURFACE_SPACING = 1.02
 _SURFACE_RANGE = 1.05
+# Then the pairs still closer than _REPAIR_RANGE d are spread by a repulsion of that range alone:
+# a range above d moves every node and, run longer, opens voids along the wall; one under d
+# moves only the nodes of the closest pairs (on the cube, the bracket and the gourd it raises the
+# smallest boundary spacing from 0.83-0.91 d to 0.93-0.96 d and leaves the fill distance as it
+# was; 150 steps instead of 80 add 0.007 d).
+_REPAIR_RANGE = 0.96
+_REPAIR_ITERATIONS = 80
 # A wall point farther than this many spacings from every boundary node lies in a hole (the
 # packing's own wall check, boundary.check_coverage, allows the same 1.5 of its spacing).
 _HOLE = 1.5
@@ -420,20 +427,32 @@ def relax_surface(points: np.ndarray, normal: np.ndarray, surface: np.ndarray, w
     """The (m, 3) boundary nodes, outward unit normals ``normal`` (m, 3) and surface tags
     ``surface`` (m,) (a face node stays on its surface), relaxed on the wall
     towards spacing ``d``: corners stay, feature-edge nodes move along the feature edges, face
-    nodes in their tangent plane, projected back onto the wall every ``_PROJECT_EVERY`` steps."""
+    nodes in their tangent plane, projected back onto the wall every ``_PROJECT_EVERY`` steps.
+    ``_SURFACE_ITERATIONS`` steps of range ``_SURFACE_RANGE`` d even the spacing out, then
+    ``_REPAIR_ITERATIONS`` of range ``_REPAIR_RANGE`` d spread the closest pairs."""
     cls = feature_class(points, wall, _FEATURE_TOLERANCE * d)
-    moving = cls > 0
+    f = cls == 2
     project_edge, _ = _edge_projector(wall)
     x = points.copy()
+    for reach, steps in ((_SURFACE_RANGE, _SURFACE_ITERATIONS), (_REPAIR_RANGE, _REPAIR_ITERATIONS)):
+        # a node moves well under half a spacing in each phase
+        project_face = wall_projector(wall, x[f], 0.5 * d, surface[f])
+        x = _surface_steps(x, normal, cls, project_edge, project_face, reach * d, steps)
+    return x
+
+
+def _surface_steps(x: np.ndarray, normal: np.ndarray, cls: np.ndarray, project_edge, project_face, reach: float,
+                   steps: int) -> np.ndarray:
+    """``steps`` steps of a repulsion of range ``reach`` on the (m, 3) wall nodes ``x`` of
+    :func:`feature_class` ``cls`` (m,), with the projectors of :func:`relax_surface`."""
+    moving = cls > 0
     e, f = cls == 1, cls == 2
-    # a node moves well under half a spacing in all
-    project_face = wall_projector(wall, points[f], 0.5 * d, surface[f])
-    force = node_relax.Repulsion(_SURFACE_RANGE * d)
-    for k in range(_SURFACE_ITERATIONS):
+    force = node_relax.Repulsion(reach)
+    for k in range(steps):
         step = node_relax.STEP * force(x, moving)
         step[f] -= np.einsum("ij,ij->i", step[f], normal[f])[:, None] * normal[f]
         x = x + step
         x[e] = project_edge(x[e])
-        if k % _PROJECT_EVERY == _PROJECT_EVERY - 1 or k == _SURFACE_ITERATIONS - 1:
+        if k % _PROJECT_EVERY == _PROJECT_EVERY - 1 or k == steps - 1:
             x[f] = project_face(x[f])[0]
     return x

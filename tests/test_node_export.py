@@ -5,6 +5,7 @@ kind of node set (default, wall, thinned, sampled STL, multi-volume)."""
 import numpy as np
 import pytest
 from conftest import inside_bracket, inside_cube
+from scipy.spatial import cKDTree
 
 import packmesh
 from packmesh import node_export, tetra
@@ -227,3 +228,25 @@ def test_wall_projector_finds_the_closest_wall_point(geometries):
     assert np.all(which >= 0)
     dist, _ = node_export._off_wall(start, np.arange(len(start))[:, None].repeat(3, axis=1), wall, 0.04)
     assert np.allclose(dist, best, atol=1e-14)
+
+
+def test_surface_relaxation_spreads_the_closest_pairs(geometries, monkeypatch):
+    """The bracket's boundary nodes at the spacing of 1,500 spheres: after the surface
+    relaxation no two are closer than 0.93 d, where the first phase alone leaves a pair under
+    it; every node stays on the wall and a face node on its own surface."""
+    container = packmesh.load_geometry(geometries / "bracket.geo")
+    d = 2.0 * packmesh.estimate_radius(container.volume, 1500)
+    nodes = node_export.surface_nodes(container, d, np.random.default_rng(0))
+
+    def relaxed():
+        x = node_export.relax_surface(nodes.points, nodes.normal, nodes.surface_tag, container.wall, d)
+        return x, cKDTree(x).query(x, k=2)[0][:, 1].min()
+
+    x, closest = relaxed()
+    assert closest > 0.93 * d
+    near, which = node_export.wall_projector(container.wall, x, 0.1 * d)(x)
+    assert np.linalg.norm(near - x, axis=1).max() < 1e-9 * d
+    face = feature_class(nodes.points, container.wall, node_export._FEATURE_TOLERANCE * d) == 2
+    assert np.array_equal(container.wall.surface[which[face]], nodes.surface_tag[face])
+    monkeypatch.setattr(node_export, "_REPAIR_ITERATIONS", 0)
+    assert relaxed()[1] < 0.93 * d
