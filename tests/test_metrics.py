@@ -80,3 +80,20 @@ def test_envelope_volume_agrees_with_monte_carlo(geometries):
     free = np.count_nonzero(~metrics.covered(pts, walls.points, walls.radius))
     sigma = np.sqrt(free * (1 - free / len(pts))) / len(pts)
     assert lattice_estimate == pytest.approx(free / len(pts), abs=4 * sigma + 2e-4)
+
+
+def test_contacts_of_a_polydisperse_set_are_every_close_pair():
+    """Contacts searched per pair of radius classes (radii spread 1:30 over 5 classes) are
+    exactly the pairs a brute-force comparison of every pair finds, internal and boundary."""
+    rng = np.random.default_rng(0)
+    x = rng.random((2000, 3))
+    r = 0.002 + 0.058 * rng.random(2000) ** 3
+    b = rng.random((400, 3))
+    rb = 0.005 + 0.02 * rng.random(400)
+    assert len(metrics.spheres.radius_classes(r)) == 5
+    pairs, bpairs = metrics.contacts(x, r, b, rb, tol=0.01)
+    close = np.linalg.norm(x[:, None] - x[None], axis=2) < 1.01 * (r[:, None] + r[None])
+    assert sorted(map(tuple, pairs.tolist())) == sorted(zip(*np.nonzero(np.triu(close, 1))))
+    bclose = np.linalg.norm(x[:, None] - b[None], axis=2) < 1.01 * (r[:, None] + rb[None])
+    assert sorted(map(tuple, bpairs.tolist())) == sorted(zip(*np.nonzero(bclose)))
+    assert len(metrics.spheres.radius_classes(np.full(10, 0.3))) == 1

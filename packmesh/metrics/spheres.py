@@ -84,6 +84,50 @@ def bulk_density(
     return float(np.count_nonzero(covered(region, centres, radius)) / len(region)), volume
 
 
+def radius_classes(radius: np.ndarray) -> list[np.ndarray]:
+    """The indices of the spheres of radii ``radius`` (n,) by class, class k holding the radii in
+    [r_min 2^k, r_min 2^(k+1)) (the largest radius in the last class); empty classes left out.
+    Equal spheres are one class."""
+    if len(radius) == 0:
+        return []
+    k = np.floor(np.log2(radius / float(radius.min()))).astype(np.int64)
+    order = np.argsort(k, kind="stable")
+    cut = np.flatnonzero(np.diff(k[order])) + 1
+    return np.split(order, cut)
+
+
+def _class_pairs(
+    P: np.ndarray, rp: np.ndarray, Q: np.ndarray | None, rq: np.ndarray, tol: float
+) -> np.ndarray:
+    """(K, 2) the pairs (i into P, j into Q) with a gap below ``tol * (ri + rj)``, each pair
+    of size classes searched with its own cutoff (a single cutoff at the largest radii would
+    list, in the fine part of a 10:1 graded packing, about a thousand times the contacts);
+    Q None: the pairs within P, i < j."""
+    classes_p = radius_classes(rp)
+    classes_q = classes_p if Q is None else radius_classes(rq)
+    trees_p = [cKDTree(P[c]) for c in classes_p]
+    trees_q = trees_p if Q is None else [cKDTree(Q[c]) for c in classes_q]
+    found = [np.zeros((0, 2), dtype=np.intp)]
+    for a, ca in enumerate(classes_p):
+        for b, cb in enumerate(classes_q):
+            if Q is None and b < a:
+                continue
+            reach = (1.0 + tol) * (float(rp[ca].max()) + float(rq[cb].max()))
+            if Q is None and a == b:
+                local = trees_p[a].query_pairs(reach, output_type="ndarray")
+                i, j = ca[local[:, 0]], ca[local[:, 1]]
+                i, j = np.minimum(i, j), np.maximum(i, j)
+                d = np.linalg.norm(P[i] - P[j], axis=1)
+            else:
+                m = trees_p[a].sparse_distance_matrix(trees_q[b], reach, output_type="ndarray")
+                i, j, d = ca[m["i"]], cb[m["j"]], m["v"]
+                if Q is None:
+                    i, j = np.minimum(i, j), np.maximum(i, j)
+            keep = d < (1.0 + tol) * (rp[i] + rq[j])
+            found.append(np.stack([i[keep], j[keep]], axis=1))
+    return np.concatenate(found)
+
+
 def contacts(
     centres: np.ndarray,
     radius: np.ndarray,
@@ -91,23 +135,18 @@ def contacts(
     boundary_radius: np.ndarray,
     tol: float = 2.0e-3,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Contact pairs: a gap below ``tol * (ri + rj)`` (overlaps included).
+    """Contact pairs: a gap below ``tol * (ri + rj)`` (overlaps included), found per pair of
+    radius classes (:func:`radius_classes`).
 
     Returns (internal pairs (P, 2), internal-boundary pairs (Q, 2) with the internal index
     first).
     """
-    reach = (1.0 + tol) * 2.0 * float(radius.max())
-    tree = cKDTree(centres)
-    pairs = tree.query_pairs(reach, output_type="ndarray")
-    d = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
-    pairs = pairs[d < (1.0 + tol) * (radius[pairs[:, 0]] + radius[pairs[:, 1]])]
-    if len(boundary_points):
-        m = tree.sparse_distance_matrix(
-            cKDTree(boundary_points), (1.0 + tol) * (float(radius.max()) + float(boundary_radius.max())),
-            output_type="ndarray",
-        )
-        keep = m["v"] < (1.0 + tol) * (radius[m["i"]] + boundary_radius[m["j"]])
-        bpairs = np.stack([m["i"][keep], m["j"][keep]], axis=1)
+    centres = np.asarray(centres, dtype=float)
+    radius = np.broadcast_to(np.asarray(radius, dtype=float), (len(centres),))
+    pairs = _class_pairs(centres, radius, None, radius, tol)
+    if len(boundary_points) and len(centres):
+        boundary_radius = np.broadcast_to(np.asarray(boundary_radius, dtype=float), (len(boundary_points),))
+        bpairs = _class_pairs(centres, radius, np.asarray(boundary_points, dtype=float), boundary_radius, tol)
     else:
         bpairs = np.zeros((0, 2), dtype=np.intp)
     return pairs, bpairs
