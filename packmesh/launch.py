@@ -42,12 +42,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             worker.shared().start()
             from .cli import main as cli_main
+
+            # cli_main installs its own handlers over these once it has parsed the command line,
+            # and restores these after: a signal before the one or after the other lands here
+            return cli_main(args)
         except _Stopped as exc:
             worker.shutdown()
             name = "interrupted" if exc.signum == signal.SIGINT else f"stopped by {signal.Signals(exc.signum).name}"
             print(f"packmesh: {name}", file=sys.stderr)
             return 130 if exc.signum == signal.SIGINT else 128 + exc.signum
-        return cli_main(args)  # installs its own handlers over these, and restores these after
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -352,6 +352,28 @@ def test_command_starts_the_worker_before_its_imports(geometries):
     assert "volume" in out.stdout
 
 
+_EARLY_SIGNAL = """
+import os, signal, sys, time
+from packmesh import cli, launch, worker
+def early(argv):
+    # a signal after the command line's imports, before its own handlers are installed
+    print(worker.shared().pid, flush=True)
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(30)
+    return 0
+cli.main = early
+sys.exit(launch.main(sys.argv[1:]))
+"""
+
+
+def test_signal_before_the_command_installs_its_handlers(geometries):
+    out = subprocess.run([sys.executable, "-c", _EARLY_SIGNAL, "info", str(geometries / "cube.geo")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 128 + signal.SIGTERM, out.stderr
+    assert "stopped by SIGTERM" in _one_line(out.stderr)
+    assert not _alive(int(out.stdout.split()[0]))
+
+
 def test_example_worker_overhead(capsys):
     import runpy
 
