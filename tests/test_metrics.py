@@ -97,3 +97,15 @@ def test_contacts_of_a_polydisperse_set_are_every_close_pair():
     bclose = np.linalg.norm(x[:, None] - b[None], axis=2) < 1.01 * (r[:, None] + rb[None])
     assert sorted(map(tuple, bpairs.tolist())) == sorted(zip(*np.nonzero(bclose)))
     assert len(metrics.spheres.radius_classes(np.full(10, 0.3))) == 1
+
+
+def test_covered_by_a_polydisperse_set_is_exact():
+    """Points covered by spheres of radii spread 1:13 (grids per radius class) are exactly those
+    a brute-force comparison with every sphere finds, and equal spheres give the same."""
+    rng = np.random.default_rng(1)
+    x = rng.random((3000, 3))
+    r = 0.005 + 0.06 * rng.random(3000) ** 3
+    points = rng.random((20000, 3))
+    dist = np.linalg.norm(points[:, None] - x[None], axis=2)
+    assert np.array_equal(metrics.covered(points, x, r), (dist < r[None]).any(axis=1))
+    assert np.array_equal(metrics.covered(points, x, np.full(3000, 0.03)), (dist < 0.03).any(axis=1))

@@ -37,15 +37,22 @@ class Lattice:
 
 def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: int = 1_000_000) -> np.ndarray:
     """(K,) bool: whether each of the (K, 3) points lies inside one of the spheres (centres
-    (m, 3), radius (m,)): linked cells of the largest radius, ``chunk`` points at a time to
-    bound the temporaries."""
+    (m, 3), radius (m,)): linked cells per radius class (:func:`radius_classes`, largest first,
+    each searching only the points not yet covered; a single grid of the largest radius would
+    hold a thousand fine spheres per cell in a 10:1 graded packing), ``chunk`` points at a time
+    to bound the temporaries."""
     out = np.zeros(len(points), dtype=bool)
     if len(centres) == 0 or len(points) == 0:
         return out
+    centres = np.asarray(centres, dtype=np.float64)
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(centres),))
-    grid = CellGrid(np.ascontiguousarray(np.asarray(centres, dtype=np.float64).T), float(radius.max()))
-    for lo in range(0, len(points), chunk):
-        out[lo : lo + chunk] = grid.covers(np.ascontiguousarray(points[lo : lo + chunk].T, dtype=np.float64), radius)
+    for members in reversed(radius_classes(radius)):
+        r = radius[members]
+        grid = CellGrid(np.ascontiguousarray(centres[members].T), float(r.max()))
+        todo = np.flatnonzero(~out)
+        for lo in range(0, len(todo), chunk):
+            part = todo[lo : lo + chunk]
+            out[part] = grid.covers(np.ascontiguousarray(points[part].T, dtype=np.float64), r)
     return out
 
 
