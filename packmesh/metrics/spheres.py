@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import Container
 from ..packing.neighbours import CellGrid
+from ..packing.verlet import size_classes
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ def covered(points: np.ndarray, centres: np.ndarray, radius: np.ndarray, chunk: 
         return out
     centres = np.asarray(centres, dtype=np.float64)
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(centres),))
-    for members in reversed(radius_classes(radius)):
+    for members in radius_classes(radius):
         r = radius[members]
         grid = CellGrid(np.ascontiguousarray(centres[members].T), float(r.max()))
         todo = np.flatnonzero(~out)
@@ -92,15 +93,11 @@ def bulk_density(
 
 
 def radius_classes(radius: np.ndarray) -> list[np.ndarray]:
-    """The indices of the spheres of radii ``radius`` (n,) by class, class k holding the radii in
-    [r_min 2^k, r_min 2^(k+1)) (the largest radius in the last class); empty classes left out.
-    Equal spheres are one class."""
-    if len(radius) == 0:
-        return []
-    k = np.floor(np.log2(radius / float(radius.min()))).astype(np.int64)
-    order = np.argsort(k, kind="stable")
-    cut = np.flatnonzero(np.diff(k[order])) + 1
-    return np.split(order, cut)
+    """The indices of the spheres of radii ``radius`` (n,) by the engine's size class
+    (:func:`~packmesh.packing.verlet.size_classes`: powers of 2 below the largest radius), the
+    largest class first, each in index order; equal spheres are one class."""
+    cls, k = size_classes(np.asarray(radius, dtype=np.float64))
+    return [np.flatnonzero(cls == c) for c in range(k)] if len(radius) else []
 
 
 def _class_pairs(
@@ -121,9 +118,9 @@ def _class_pairs(
                 continue
             reach = (1.0 + tol) * (float(rp[ca].max()) + float(rq[cb].max()))
             if Q is None and a == b:
+                # a class lists its spheres in index order, so the tree's i < j stays i < j
                 local = trees_p[a].query_pairs(reach, output_type="ndarray")
                 i, j = ca[local[:, 0]], ca[local[:, 1]]
-                i, j = np.minimum(i, j), np.maximum(i, j)
                 d = np.linalg.norm(P[i] - P[j], axis=1)
             else:
                 m = trees_p[a].sparse_distance_matrix(trees_q[b], reach, output_type="ndarray")
