@@ -13,8 +13,10 @@ boundary nodes are made for the interior spacing instead:
   node kept inside), an empty ball wider than ``POCKET`` spacings gets a node (and the nodes
   around it the same relaxation), every internal node is relaxed into the packing's voids
   (:mod:`packmesh.node_relax`: optimal-Delaunay steps, then a repulsion just under the
-  spacing), and internal nodes still closer than ``MIN_GAP`` spacings to a boundary node are
-  removed. The surface triangles are those of the node set's Delaunay
+  spacing), the widest voids are narrowed (their nodes pulled toward the voids' centres, the
+  repulsion after each round; undone where the surface carve would not close on the result),
+  and internal nodes still closer than ``MIN_GAP`` spacings to a boundary node are removed.
+  The surface triangles are those of the node set's Delaunay
   tetrahedralisation carved to the container, the conforming surface ``packmesh tetra`` needs.
 - ``wall``: the boundary spheres themselves, at the packing's overlap (the paper's node set).
 - ``thinned``: the boundary spheres thinned to the interior spacing
@@ -66,6 +68,22 @@ _ODT_OMEGA = 0.5
 _ODT_TRIANGULATIONS = 4
 SPREAD = 0.97
 _SPREAD_ITERATIONS = 30
+# Then _VOID_ROUNDS rounds shrink the voids wider than _VOID d (node_relax.shrink_voids): the
+# vertices of each such empty ball move _VOID_OMEGA of its excess radius toward its centre (at
+# most _VOID_CAP d a round), and _VOID_SPREAD_ITERATIONS steps of the spread follow each round,
+# _SPREAD_ITERATIONS the last; every _VOID_TRIANGULATE_EVERY-th round tetrahedralises the nodes
+# anew. Measured on the cube (10k nodes), the bracket and the gourd (5k), seed 0: the interior
+# h/(2q) 0.848 / 0.879 / 0.871 -> 0.815 / 0.834 / 0.818, the whole set 0.897 / 0.946 / 0.918 ->
+# 0.858 / 0.914 / 0.853, the smallest pair as close as before or farther (8 rounds, each
+# tetrahedralised: 0.817 / 0.841 / 0.823 at twice the qhull time); a limit of 0.75-0.76 d pulls
+# the nodes closer (pairs at 0.91-0.94 d), a full step (omega 1) overshoots on the bracket
+# (pairs at 0.89 d), 4-6 rounds leave the interior 0.01-0.02 higher.
+_VOID = 0.78
+_VOID_OMEGA = 0.5
+_VOID_CAP = 0.1
+_VOID_ROUNDS = 12
+_VOID_TRIANGULATE_EVERY = 3
+_VOID_SPREAD_ITERATIONS = 10
 # gmsh's surface mesh is made at this median nearest-neighbour spacing over the interior
 # spacing d, and relaxed with a repulsion of range _SURFACE_RANGE d: measured on the cube
 # (examples/node_quality.py), 1.02 and 1.05 give the lowest whole-set mesh ratio with a
@@ -88,6 +106,8 @@ _FEATURE_TOLERANCE = 0.1
 # A surface triangle's centroid lies within this fraction of the spacing of the wall, but for
 # a chord across a feature (see _off_wall).
 _NEAR_WALL = 0.25
+# The report's ``triangles`` of a node set whose surface triangles are its carved Delaunay faces.
+CARVED = "Delaunay, carved to the container"
 
 
 @dataclass(frozen=True)
@@ -213,10 +233,8 @@ def export_nodes(
     # the last pocket search's tetrahedra are those of the nodes the first ODT step starts from
     inner = node_relax.odt_smooth(inner, nodes.points, container, _ODT_ITERATIONS, _ODT_OMEGA, shift, tets,
                                   clearance, _ODT_TRIANGULATIONS)
-    inner = node_relax.relax(inner, nodes.points, SPREAD * d, container, np.ones(len(inner), bool),
-                             _SPREAD_ITERATIONS, clearance)
-    gap, _ = cKDTree(nodes.points).query(inner)
-    keep = gap >= MIN_GAP * d
+    every = np.ones(len(inner), bool)
+    inner = node_relax.relax(inner, nodes.points, SPREAD * d, container, every, _SPREAD_ITERATIONS, clearance)
     info = {
         "boundary_nodes": "interior",
         "method": nodes.method,
@@ -224,12 +242,34 @@ def export_nodes(
         "n_boundary": len(nodes),
         "n_relaxed": int(band),
         "n_added_in_pockets": added,
-        "n_removed_near_wall": int(np.count_nonzero(~keep)),
         "min_gap": MIN_GAP,
-        "interior_relaxation": f"{_ODT_ITERATIONS} ODT steps of {_ODT_OMEGA}, {_SPREAD_ITERATIONS} of a repulsion "
-                               f"at {SPREAD} d",
     }
-    out = combine(inner[keep], radius[keep], nodes, info)
+    relaxation = f"{_ODT_ITERATIONS} ODT steps of {_ODT_OMEGA}, {_SPREAD_ITERATIONS} of a repulsion at {SPREAD} d"
+    if _VOID_ROUNDS:
+        narrowed = node_relax.shrink_voids(inner, nodes.points, container, d, _VOID_ROUNDS, _VOID, _VOID_OMEGA,
+                                           _VOID_CAP, SPREAD * d, _VOID_SPREAD_ITERATIONS, rng, clearance,
+                                           _VOID_TRIANGULATE_EVERY)
+        narrowed = node_relax.relax(narrowed, nodes.points, SPREAD * d, container, every, _SPREAD_ITERATIONS,
+                                    clearance)
+        out = _finished(narrowed, radius, nodes, container, d, rng,
+                        {**info, "interior_relaxation": f"{relaxation}, {_VOID_ROUNDS} rounds shrinking the voids "
+                                                        f"wider than {_VOID} d"})
+        if out.info["triangles"] == CARVED:
+            return out
+        # the carve closes on the nodes as the spread left them (a coarse set next to a re-entrant edge can
+        # lose the internal node that kept a chord across the edge out of the Delaunay tetrahedra)
+        relaxation += f" (the void rounds undone: {out.info['triangles']})"
+    return _finished(inner, radius, nodes, container, d, rng, {**info, "interior_relaxation": relaxation})
+
+
+def _finished(inner: np.ndarray, radius: np.ndarray, nodes: BoundarySpheres, container: Container, d: float,
+              rng: np.random.Generator, info: dict) -> NodeSet:
+    """The node set of the relaxed internal nodes ``inner`` (n, 3) with their ``radius`` (n,)
+    and the boundary ``nodes``, without the internal nodes closer than ``MIN_GAP`` d to a
+    boundary node, with its carved surface triangles (:func:`_retriangulated`)."""
+    gap, _ = cKDTree(nodes.points).query(inner)
+    keep = gap >= MIN_GAP * d
+    out = combine(inner[keep], radius[keep], nodes, {**info, "n_removed_near_wall": int(np.count_nonzero(~keep))})
     return _retriangulated(out, container, d, node_relax.displacement(rng, d, len(out.points)))
 
 
@@ -247,7 +287,7 @@ def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.nd
         kept = "gmsh's surface mesh" if len(nodes.triangles) else "none"
         return replace(nodes, info={**nodes.info, "triangles": f"{kept} ({exc})"})
     return replace(nodes, triangles=faces, triangle_surface=tags,
-                   info={**nodes.info, "triangles": "Delaunay, carved to the container"})
+                   info={**nodes.info, "triangles": CARVED})
 
 
 def _off_wall(points: np.ndarray, faces: np.ndarray, wall: Wall, d: float) -> tuple[np.ndarray, np.ndarray]:

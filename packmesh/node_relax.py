@@ -7,8 +7,10 @@ optimal Delaunay triangulation smoothing (each internal node part of the way to 
 weighted mean of the circumcentres of its Delaunay tetrahedra: Chen & Xu, "Optimal Delaunay
 triangulations", J. Comput. Math. 2004; Alliez et al., "Variational tetrahedral meshing",
 SIGGRAPH 2005) move nodes into the voids; they also bring a few pairs closer, which a short
-repulsion just under d then spreads again. The spheres themselves are left as packed; only the
-written nodes move.
+repulsion just under d then spreads again. ODT moves every node by the mean of its voids, so
+the widest voids, which set the fill distance h, stay nearly as wide: :func:`shrink_voids` pulls
+the nodes around those alone toward their centres, a few rounds, the repulsion after each. The
+spheres themselves are left as packed; only the written nodes move.
 """
 
 from __future__ import annotations
@@ -214,4 +216,70 @@ def odt_smooth(
         num = np.stack([np.bincount(idx, np.repeat(vol * cc[:, d], 4), len(p))[:n] for d in range(3)], axis=1)
         has = np.flatnonzero(den > 0)
         clearance.move(x, has, x[has] + omega * (num[has] / den[has, None] - x[has]), budget)
+    return x
+
+
+def _void_pull(points: np.ndarray, tets: np.ndarray, n: int, limit: float, omega: float, cap: float,
+               clear: np.ndarray, container: Container) -> np.ndarray:
+    """(n, 3) the move of each of the first n of the (N, 3) ``points`` toward the centres of the
+    empty balls wider than ``limit`` (circumcentres of the (T, 4) Delaunay ``tets`` inside the
+    container) it bounds: ``omega`` times the excess radius per ball, summed, at most ``cap``
+    long. ``clear`` (n,): the nodes' clearances; a centre lies inside where one of its vertices
+    has a clearance above the ball's radius, else by the container's test."""
+    cc, _ = circumcentres(points, tets)
+    radius = np.linalg.norm(cc - points[tets[:, 0]], axis=1)
+    wide = np.flatnonzero(np.isfinite(radius) & (radius > limit))
+    tets, cc, radius = tets[wide], cc[wide], radius[wide]
+    clear = np.concatenate([clear, np.full(len(points) - n, -np.inf)])
+    sure = np.any(clear[tets] > radius[:, None], axis=1)
+    unsure = np.flatnonzero(~sure)
+    sure[unsure] = container.contains(cc[unsure])
+    tets, cc, excess = tets[sure], cc[sure], omega * (radius[sure] - limit)
+    move = np.zeros((len(points), 3))
+    for k in range(4):
+        v = tets[:, k]
+        towards = cc - points[v]
+        towards *= (excess / np.linalg.norm(towards, axis=1))[:, None]
+        for d in range(3):
+            move[:, d] += np.bincount(v, towards[:, d], len(points))
+    move = move[:n]
+    length = np.linalg.norm(move, axis=1)
+    long = length > cap
+    move[long] *= (cap / length[long])[:, None]
+    return move
+
+
+def shrink_voids(
+    centres: np.ndarray, fixed: np.ndarray, container: Container, spacing: float, rounds: int, limit: float,
+    omega: float, cap: float, reach: float, iterations: int, rng: np.random.Generator,
+    clearance: Clearance | None = None, every: int = 1,
+) -> np.ndarray:
+    """The (n, 3) ``centres`` after ``rounds`` rounds that shrink the widest voids against the
+    ``fixed`` (m, 3) nodes: every internal vertex of a Delaunay tetrahedron whose empty ball
+    (circumsphere, centre inside the container) is wider than ``limit`` ``spacing`` moves
+    toward the ball's centre by ``omega`` times the excess (summed over its balls, at most
+    ``cap`` ``spacing`` a round), then ``iterations`` steps of :func:`relax` at range ``reach``
+    spread the nodes the moves brought closer. The largest void of a relaxed packing sets the
+    fill distance h; the ODT steps reach voids on average, these the widest ones alone. Moves
+    that would leave the container are not taken. Every ``every``-th round (the first
+    included) tetrahedralises the nodes anew, displaced by a :func:`displacement` drawn from
+    ``rng``; the rounds between keep those tetrahedra and measure their balls on the nodes as
+    they are (the moves are under a tenth of the spacing)."""
+    n = len(centres)
+    x = centres.copy()
+    if n == 0:
+        return x
+    clearance = clearance or Clearance(container, spacing)
+    free = np.ones(n, bool)
+    for r in range(rounds):
+        p = np.concatenate([x, fixed])
+        if r % every == 0:
+            tets = delaunay(p, displacement(rng, spacing, len(p)), container.source)
+        budget = clearance(x)
+        move = _void_pull(p, tets, n, limit * spacing, omega, cap * spacing, budget, container)
+        moved = np.flatnonzero(np.any(move != 0.0, axis=1))
+        if len(moved) == 0:
+            break
+        clearance.move(x, moved, x[moved] + move[moved], budget)
+        x = relax(x, fixed, reach, container, free, iterations, clearance)
     return x

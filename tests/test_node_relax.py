@@ -87,6 +87,7 @@ def test_interior_relaxation_improves_the_node_set(packing, cube, monkeypatch):
     assert np.array_equal(packing.centres, centres)
     monkeypatch.setattr(node_export, "_ODT_ITERATIONS", 0)
     monkeypatch.setattr(node_export, "_SPREAD_ITERATIONS", 0)
+    monkeypatch.setattr(node_export, "_VOID_ROUNDS", 0)
     plain = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
                                      np.random.default_rng(0))
     q1, q0 = _quality(relaxed.points, relaxed.kind, cube), _quality(plain.points, plain.kind, cube)
@@ -100,12 +101,12 @@ def test_interior_relaxation_improves_the_node_set(packing, cube, monkeypatch):
 
 def test_default_export_meets_the_cube_targets(packing, cube):
     """At the defaults on a small cube (about 1,700 nodes, a thick boundary layer): whole-set
-    h / (2 q) <= 1.0, the interior core's <= 0.9 and nearest-neighbour spread <= 3.5 % (issue
+    h / (2 q) <= 1.0, the interior core's <= 0.85 and nearest-neighbour spread <= 3.5 % (issue
     16's targets at 10,000 nodes are 1.0, 0.85 and 3 %; examples/node_quality.py measures those)."""
     c = packing.cloud()
     q = _quality(c["points"], c["kind"], cube)
     assert q["all"]["mesh_ratio"] <= 1.0
-    assert q["interior"]["mesh_ratio"] <= 0.9
+    assert q["interior"]["mesh_ratio"] <= 0.85
     assert q["all"]["nearest_neighbour"]["cv"] <= 0.035
 
 
@@ -201,3 +202,84 @@ def test_odt_with_the_given_tetrahedra_is_the_odt_that_makes_them(packing, cube)
     assert np.array_equal(a, b) and not np.array_equal(a, inner)
     shared = node_relax.odt_smooth(inner, fixed, cube, 3, 0.5, shift, tets, triangulations=1)
     assert cube.contains(shared).all()
+
+
+def _fcc(spacing: float, lo: float, hi: float) -> np.ndarray:
+    """(N, 3) the FCC lattice of nearest-neighbour distance ``spacing`` in [lo, hi]^3."""
+    a = spacing * np.sqrt(2.0)
+    cells = np.arange(lo, hi + 1e-9, a)
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    p = (np.stack(np.meshgrid(cells, cells, cells, indexing="ij"), -1).reshape(-1, 1, 3) + base).reshape(-1, 3)
+    return p[np.all(p <= hi + 1e-9, axis=1)]
+
+
+def test_shrink_voids_closes_a_vacancy_and_leaves_the_lattice_alone(cube):
+    """An FCC lattice 1.08 spacings d apart (holes 0.66 and 0.76 d wide, under the limit) with one
+    node taken out leaves a void 1.08 d wide: the rounds pull its twelve neighbours in until
+    they meet the spread's range (the void narrows to under d, no pair closer than 0.95 d),
+    nodes two spacings away stay exactly where they were, the outer layer (fixed) too, and
+    every node stays inside."""
+    d = 0.1
+    lattice = _fcc(1.08 * d, 0.1, 0.9)
+    outer = np.any((lattice < 0.1 + 0.5 * d) | (lattice > 0.9 - 0.5 * d), axis=1)
+    fixed, inner = lattice[outer], lattice[~outer]
+    hole = int(np.argmin(np.linalg.norm(inner - 0.5, axis=1)))
+    centre = inner[hole]
+    inner = np.delete(inner, hole, axis=0)
+    before = cKDTree(inner).query(centre)[0]
+    assert before == pytest.approx(1.08 * d)
+    out = node_relax.shrink_voids(inner, fixed, cube, d, 8, node_export._VOID, node_export._VOID_OMEGA,
+                                  node_export._VOID_CAP, node_export.SPREAD * d, node_export._VOID_SPREAD_ITERATIONS,
+                                  np.random.default_rng(0))
+    assert cKDTree(out).query(centre)[0] < d
+    allp = np.concatenate([out, fixed])
+    assert cKDTree(allp).query(allp, k=2)[0][:, 1].min() > 0.95 * d
+    far = np.linalg.norm(inner - centre, axis=1) > 2.0 * d
+    assert np.array_equal(out[far], inner[far])
+    assert cube.contains(out).all()
+
+
+def test_void_rounds_narrow_the_widest_voids_of_a_packing(packing, cube, monkeypatch):
+    """The default export against the same export without the void rounds, on the same packing:
+    the interior core's fill distance falls by at least 2 % and the whole set's does not rise,
+    no internal pair comes closer than 0.95 d, every node is inside, the wall nodes are the same."""
+    d = 2.0 * float(np.mean(packing.radius))
+    with_rounds = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
+                                           np.random.default_rng(0))
+    monkeypatch.setattr(node_export, "_VOID_ROUNDS", 0)
+    without = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
+                                       np.random.default_rng(0))
+    q1, q0 = _quality(with_rounds.points, with_rounds.kind, cube), _quality(without.points, without.kind, cube)
+    assert q1["interior"]["fill_distance"] < 0.98 * q0["interior"]["fill_distance"]
+    assert q1["all"]["fill_distance"] <= q0["all"]["fill_distance"]
+    inner = with_rounds.points[with_rounds.kind == 0]
+    assert cKDTree(inner).query(inner, k=2)[0][:, 1].min() > 0.95 * d
+    assert cube.contains(inner).all()
+    assert np.array_equal(with_rounds.points[with_rounds.kind == 1], without.points[without.kind == 1])
+
+
+def test_export_undoes_the_void_rounds_where_their_carve_fails(packing, cube, monkeypatch):
+    """Where the surface carve does not close on the void-narrowed nodes, the export writes the
+    nodes as the spread left them (the same nodes as an export without the void rounds), with
+    their carved surface, and the report says why."""
+    from dataclasses import replace
+
+    real, seen = node_export._retriangulated, []
+
+    def first_fails(nodes, container, d, shift=None):
+        seen.append(nodes.points)
+        if len(seen) == 1:
+            return replace(nodes, info={**nodes.info, "triangles": "none (a carved triangle lies off the wall)"})
+        return real(nodes, container, d, shift)
+
+    monkeypatch.setattr(node_export, "_retriangulated", first_fails)
+    out = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
+                                   np.random.default_rng(0))
+    assert len(seen) == 2 and not np.array_equal(seen[0], seen[1])
+    assert out.info["triangles"] == node_export.CARVED and len(out.triangles)
+    assert "void rounds undone" in out.info["interior_relaxation"]
+    monkeypatch.setattr(node_export, "_retriangulated", real)
+    monkeypatch.setattr(node_export, "_VOID_ROUNDS", 0)
+    plain = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
+                                     np.random.default_rng(0))
+    assert np.array_equal(out.points, plain.points) and np.array_equal(out.kind, plain.kind)
