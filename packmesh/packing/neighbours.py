@@ -260,6 +260,7 @@ class CellGrid:
                 _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j, found)
             if found.max() < part:  # each part's last slot is scratch while it overflows
                 i, j = _joined(out_i, out_j, found)
+                del out_i, out_j  # 1.3 times the pairs: freed before the sort makes its copy
                 return _by_first(i, j, P.shape[1]) if cp is None else (i, j)
             part = int(found.max()) + 1
 

@@ -221,6 +221,7 @@ class FireJam:
             if code in (CHUNK_RELAXED, CHUNK_SETTLED) or run.exhausted:
                 return molr
             if code == CHUNK_REBUILD:
+                del arrays, pairs  # the old lists and reference centres are not held through the build
                 system.refresh(due=True)
         return molr
 

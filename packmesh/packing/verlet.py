@@ -102,13 +102,18 @@ _ROWS_KEPT = 4
 _rows_kept: list[tuple[tuple[weakref.ref, ...], int, Rows]] = []
 
 
+def release_rows() -> None:
+    """Drop the kept rows of lists whose arrays no longer live."""
+    _rows_kept[:] = [e for e in _rows_kept if all(ref() is not None for ref in e[0])]
+
+
 def rows_of(i: np.ndarray, j: np.ndarray, bi: np.ndarray, wi: np.ndarray, n: int) -> Rows:
     """The :class:`Rows` of the lists of n spheres with internal pairs (i, j), boundary pairs
     whose first ends are bi and smooth-wall pairs whose spheres are wi. The lists' arrays are
     new at every build and never changed in place, so the rows of the same arrays (by identity)
     are made once, and kept while those arrays live and are among the last few asked for."""
     key = (i, j, bi, wi)
-    _rows_kept[:] = [e for e in _rows_kept if all(ref() is not None for ref in e[0])]
+    release_rows()
     for refs, m, rows in _rows_kept:
         if m == n and all(ref() is a for ref, a in zip(refs, key)):
             return rows
@@ -355,11 +360,16 @@ class VerletLists:
         self.rmax = rmax
         self.skin_length = self.skin * rmax
         self.cls, self.k = size_classes(r)
+        expect, expect_b = len(self.i), len(self.bi)
+        # the old lists and their rows go before the new ones are made (at the peak of a run's
+        # memory both would be held, about 16 bytes per pair)
+        self.i = self.j = self.bi = self.bj = self.wi = self.wt = _EMPTY
+        release_rows()
         if self.k == 1:
             if self.box is None:
-                self.i, self.j = grid_pairs(X, None, self.cutoff(r), len(self.i))
+                self.i, self.j = grid_pairs(X, None, self.cutoff(r), expect)
             else:
-                i, q, src, _ = periodic_pairs(X, None, self.cutoff(r), self.box, len(self.i))
+                i, q, src, _ = periodic_pairs(X, None, self.cutoff(r), self.box, expect)
                 self.i, self.j = i, src[q]
             self.class_skin = np.full((1, 1), self.skin_length)
         else:
@@ -375,7 +385,7 @@ class VerletLists:
             # when the cutoff has outgrown the cells (pre-expansion) or shrunk well below them
             if self._bgrid is None or not 0.8 * self._bgrid.size <= cutoff <= self._bgrid.size:
                 self._bgrid = CellGrid(B, cutoff)
-            self.bi, self.bj = self._bgrid.pairs(X, cutoff, len(self.bi))
+            self.bi, self.bj = self._bgrid.pairs(X, cutoff, expect_b)
         else:
             if self._wall is None:
                 self._wall = _Wall(B, rb)
@@ -385,8 +395,12 @@ class VerletLists:
             self.bi, self.bj = self._wall.pairs(C, self.wall_skin, X)
         if self.smooth is not None:
             self.wi, self.wt = self.smooth.pairs(X, r + self._sphere_skin(r))
-        self.X_ref = X.copy()
-        self.r_ref = r.copy()
+        if self.X_ref.shape == X.shape:  # in place: no second copy of the centres at the build
+            np.copyto(self.X_ref, X)
+            np.copyto(self.r_ref, r)
+        else:
+            self.X_ref = X.copy()
+            self.r_ref = r.copy()
         self.rebuilds += 1
 
     def _sphere_skin(self, r: np.ndarray) -> np.ndarray:
