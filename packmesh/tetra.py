@@ -186,6 +186,12 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
         raise GeometryError(f"{where}: the boundary nodes do not close the node set ({bad} boundary faces of the "
                             f"Delaunay mesh carved to the container touch an interior node, {missing} boundary "
                             "nodes lie on none); the wall is sampled too coarsely for its interior nodes")
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if np.any(counts != 2):
+        # carved parts that touch along an edge: gmsh cannot mesh inside such a surface
+        raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not a "
+                            f"manifold surface ({int(np.count_nonzero(counts != 2))} edges not shared by exactly two)")
     return faces
 
 

@@ -324,3 +324,30 @@ def test_skfem_elasticity_example(tmp_path):
     assert 1e-8 < result["max_displacement_m"] < 1e-5
     back = meshio.read(result["output"])
     assert back.point_data["displacement"].shape == (len(back.points), 3)
+
+
+def test_carve_refuses_parts_that_touch_along_an_edge():
+    """Two carved tetrahedra that share an edge and no face bound a surface whose shared edge
+    has four faces: not a surface gmsh can mesh inside, so the carve refuses it (the node
+    export then keeps gmsh's own surface triangles)."""
+    from types import SimpleNamespace
+
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(0)
+    points = rng.random((40, 3))
+    tets = Delaunay(points).simplices
+    vol = tetra.tet_volumes(points, tetra.orient_positive(points, tets.astype(np.int64)))
+    big = np.flatnonzero(vol > vol.mean())
+    a, b = next((p, q) for p in big for q in big if len(set(tets[p]) & set(tets[q])) == 2)
+    chosen = points[tets[[a, b]]].mean(axis=1)
+    container = SimpleNamespace(contains=lambda c: np.any(np.linalg.norm(c[:, None] - chosen[None], axis=2) < 1e-12,
+                                                          axis=1))
+    kind = np.zeros(len(points), np.int8)
+    kind[np.unique(tets[[a, b]])] = 1
+    with pytest.raises(GeometryError, match="not a manifold surface"):
+        tetra.carved_surface(points, kind, container, "two tetrahedra")
+    kind[:] = 0
+    kind[tets[a]] = 1  # one of them alone is a closed manifold surface
+    chosen = chosen[:1]
+    assert len(tetra.carved_surface(points, kind, container, "one tetrahedron")) == 4
