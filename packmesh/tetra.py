@@ -186,13 +186,20 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
         raise GeometryError(f"{where}: the boundary nodes do not close the node set ({bad} boundary faces of the "
                             f"Delaunay mesh carved to the container touch an interior node, {missing} boundary "
                             "nodes lie on none); the wall is sampled too coarsely for its interior nodes")
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    if np.any(counts != 2):
+    unshared = unshared_edges(faces)
+    if unshared:
         # carved parts that touch along an edge: gmsh cannot mesh inside such a surface
         raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not a "
-                            f"manifold surface ({int(np.count_nonzero(counts != 2))} edges not shared by exactly two)")
+                            f"manifold surface ({unshared} edges not shared by exactly two)")
     return faces
+
+
+def unshared_edges(triangles: np.ndarray) -> int:
+    """How many edges of the (T, 3) ``triangles`` are not shared by exactly two of them (0 for a
+    closed manifold surface)."""
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int(np.count_nonzero(counts != 2))
 
 
 def _carved(source, arrays: dict, points: np.ndarray, kind: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -221,11 +228,10 @@ def check_nodes(points: np.ndarray, kind: np.ndarray, triangles: np.ndarray, whe
         i, j = pairs[0]
         raise InputError(f"{where}: {len(pairs)} pairs of duplicate nodes (e.g. {i} and {j} at "
                          f"{points[i].tolist()}); a mesh cannot use both")
-    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    if np.any(counts != 2):
+    unshared = unshared_edges(triangles)
+    if unshared:
         raise InputError(f"{where}: the boundary triangles are not a closed manifold surface "
-                         f"({int(np.count_nonzero(counts != 2))} edges not shared by exactly two)")
+                         f"({unshared} edges not shared by exactly two)")
 
 
 def _volume_group(groups: np.ndarray, names: np.ndarray) -> tuple[int, str]:
