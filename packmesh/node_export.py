@@ -233,8 +233,8 @@ def export_nodes(
     # the last pocket search's tetrahedra are those of the nodes the first ODT step starts from
     inner = node_relax.odt_smooth(inner, nodes.points, container, _ODT_ITERATIONS, _ODT_OMEGA, shift, tets,
                                   clearance, _ODT_TRIANGULATIONS)
-    every = np.ones(len(inner), bool)
-    inner = node_relax.relax(inner, nodes.points, SPREAD * d, container, every, _SPREAD_ITERATIONS, clearance)
+    free = np.ones(len(inner), bool)
+    inner = node_relax.relax(inner, nodes.points, SPREAD * d, container, free, _SPREAD_ITERATIONS, clearance)
     info = {
         "boundary_nodes": "interior",
         "method": nodes.method,
@@ -249,7 +249,7 @@ def export_nodes(
         narrowed = node_relax.shrink_voids(inner, nodes.points, container, d, _VOID_ROUNDS, _VOID, _VOID_OMEGA,
                                            _VOID_CAP, SPREAD * d, _VOID_SPREAD_ITERATIONS, rng, clearance,
                                            _VOID_TRIANGULATE_EVERY)
-        narrowed = node_relax.relax(narrowed, nodes.points, SPREAD * d, container, every, _SPREAD_ITERATIONS,
+        narrowed = node_relax.relax(narrowed, nodes.points, SPREAD * d, container, free, _SPREAD_ITERATIONS,
                                     clearance)
         out = _finished(narrowed, radius, nodes, container, d, rng,
                         {**info, "interior_relaxation": f"{relaxation}, {_VOID_ROUNDS} rounds shrinking the voids "
