@@ -31,6 +31,16 @@ def inside_cube(p: np.ndarray, tol: float = 0.0) -> np.ndarray:
     return np.all((p > tol) & (p < 1.0 - tol), axis=1)
 
 
+def fcc_lattice(cells: int, a: float = 1.0, closed: bool = False) -> np.ndarray:
+    """(N, 3) the FCC lattice of ``cells``^3 cubic cells of edge ``a`` from the origin (nearest
+    neighbours a / sqrt(2) apart), four points per cell; ``closed`` adds the points on the far
+    faces, so the lattice fills the cube [0, cells a]^3 up to its surface."""
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    g = np.arange(cells + 1 if closed else cells) * a
+    p = (np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 1, 3) + base).reshape(-1, 3)
+    return p[np.all(p <= cells * a * (1 + 1e-12), axis=1)] if closed else p
+
+
 @pytest.fixture(scope="session")
 def geometries() -> Path:
     return GEOMETRIES

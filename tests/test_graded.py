@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import inside_cube
+from conftest import fcc_lattice, inside_cube
 
 import packmesh
 from packmesh import boundary, checks, sizes, sizing
@@ -215,17 +215,11 @@ def test_density_bound_for_distributions(cube):
 # --- metrics ------------------------------------------------------------------------------
 
 
-def _fcc(n: int, a: float) -> np.ndarray:
-    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
-    cells = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 1, 3)
-    return ((cells + base[None]) * a).reshape(-1, 3)
-
-
 def test_grading_metrics_on_a_lattice():
     """On an FCC lattice of spacing s: nearest distance over target s is 1, the local mesh
     ratio of interior nodes is the lattice's 1/sqrt(2), and a linear target of slope 0.1 is a
     requested grading rate of 0.1."""
-    p = _fcc(6, 1.0)
+    p = fcc_lattice(6, 1.0)
     s = 1.0 / math.sqrt(2.0)
     ratio = size_metrics.spacing_over_target(p, np.full(len(p), s))
     assert np.allclose(ratio, 1.0)

@@ -2,20 +2,14 @@
 
 import numpy as np
 import pytest
+from conftest import fcc_lattice
 
 from packmesh import metrics
 
 
-def _fcc(cells: int, a: float = 1.0) -> np.ndarray:
-    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
-    g = np.arange(cells) * a
-    cell = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 1, 3)
-    return (cell + base).reshape(-1, 3)
-
-
 def test_rdf_of_fcc_lattice():
     a, cells = 1.0, 10
-    x = _fcc(cells, a)
+    x = fcc_lattice(cells, a)
     rho = 4 / a**3
     r_max = 1.2 * a
     ref = np.all((x > r_max) & (x < cells * a - r_max - a), axis=1)

@@ -3,6 +3,7 @@
 
 import numpy as np
 import pytest
+from conftest import fcc_lattice
 from scipy.spatial import cKDTree
 
 import packmesh
@@ -204,15 +205,6 @@ def test_odt_with_the_given_tetrahedra_is_the_odt_that_makes_them(packing, cube)
     assert cube.contains(shared).all()
 
 
-def _fcc(spacing: float, lo: float, hi: float) -> np.ndarray:
-    """(N, 3) the FCC lattice of nearest-neighbour distance ``spacing`` in [lo, hi]^3."""
-    a = spacing * np.sqrt(2.0)
-    cells = np.arange(lo, hi + 1e-9, a)
-    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
-    p = (np.stack(np.meshgrid(cells, cells, cells, indexing="ij"), -1).reshape(-1, 1, 3) + base).reshape(-1, 3)
-    return p[np.all(p <= hi + 1e-9, axis=1)]
-
-
 def test_shrink_voids_closes_a_vacancy_and_leaves_the_lattice_alone(cube):
     """An FCC lattice 1.08 spacings d apart (holes 0.66 and 0.76 d wide, under the limit) with one
     node taken out leaves a void 1.08 d wide: the rounds pull its twelve neighbours in until
@@ -220,7 +212,8 @@ def test_shrink_voids_closes_a_vacancy_and_leaves_the_lattice_alone(cube):
     nodes two spacings away stay exactly where they were, the outer layer (fixed) too, and
     every node stays inside."""
     d = 0.1
-    lattice = _fcc(1.08 * d, 0.1, 0.9)
+    a = 1.08 * d * np.sqrt(2.0)  # the cubic cell's edge for nearest neighbours 1.08 d apart
+    lattice = 0.1 + fcc_lattice(int(0.8 / a), a, closed=True)
     outer = np.any((lattice < 0.1 + 0.5 * d) | (lattice > 0.9 - 0.5 * d), axis=1)
     fixed, inner = lattice[outer], lattice[~outer]
     hole = int(np.argmin(np.linalg.norm(inner - 0.5, axis=1)))

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import fcc_lattice
 
 from packmesh import load_geometry, read_npz
 from packmesh.boundary_nodes import feature_class, thin_cloud
@@ -50,14 +51,6 @@ def _simple_cubic(m: int) -> np.ndarray:
     return np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def _fcc(cells: int) -> np.ndarray:
-    a = 1.0 / cells
-    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
-    g = np.arange(cells + 1) * a
-    p = (np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 1, 3) + base).reshape(-1, 3)
-    return p[np.all(p <= 1 + 1e-12, axis=1)]
-
-
 def test_simple_cubic_lattice(cube):
     a = 1.0 / 6
     p = _simple_cubic(6)
@@ -81,7 +74,7 @@ def test_simple_cubic_lattice(cube):
 
 def test_fcc_lattice(cube):
     a = 1.0 / 5
-    p = _fcc(5)
+    p = fcc_lattice(5, 1.0 / 5, closed=True)
     whole = node_quality(p, cube, _on_wall(p), coverage_samples=50_000)["all"]
     assert whole["separation_distance"] == pytest.approx(a / (2 * math.sqrt(2)))
     # octahedral holes, and the square holes of the faces, are a/2 from their nodes
