@@ -157,6 +157,7 @@ def _tetra_summary(report: dict) -> str:
         ("min dihedral before repair", f"{report['before_optimisation']['min_dihedral']:.2f} deg"),
         ("tetrahedra below 5 / 10 deg", f"{report['n_below_5deg']} / {report['n_below_10deg']}"),
         ("radius ratio q1 / median / q3", " / ".join(f"{q:.3f}" for q in report["radius_ratio_quartiles"])),
+        ("centroids outside (most / edge)", f"{report['n_outside']} ({report['max_outside_per_edge']:.3f})"),
         ("gmsh algorithm / flips", f"{report['algorithm']} / {report['flips']}"),
         ("seconds", f"{report['seconds']:.2f}"),
     ]

@@ -138,13 +138,17 @@ def mesh_on_nodes(
     *,
     where: str = "packing",
     timeout: float | None = None,
+    triangle_body: np.ndarray | None = None,
+    embedded_body: np.ndarray | None = None,
 ) -> tuple[VolumeMesh, VolumeMesh | None]:
     """Tetrahedralise the region bounded by ``triangles`` with exactly the given nodes.
 
     points: (N, 3); triangles: (T, 3) indices into ``points``, a closed conforming surface;
     triangle_surface: (T,) surface tag of each triangle; embedded: (K,) indices of the interior
-    nodes. gmsh meshes the volume of the surface loop with the interior nodes embedded and a
-    mesh size so large that it refines nothing; with ``optimize`` its tetrahedron optimiser
+    nodes; triangle_body (T,) and embedded_body (K,): the body (from 0) of each triangle and
+    node, where the surface is several bodies apart (:func:`packmesh.tetra.bodies`; default one
+    body). gmsh meshes the volume of each body's surface loop with its interior nodes embedded
+    and a mesh size so large that it refines nothing; with ``optimize`` its tetrahedron optimiser
     then runs (edge and face swaps only). Returns (raw mesh, optimised mesh or None). Raises
     GeometryError if gmsh fails or adds or moves a node.
     """
@@ -152,7 +156,11 @@ def mesh_on_nodes(
               "triangles": np.ascontiguousarray(triangles, dtype=np.int64),
               "triangle_surface": np.ascontiguousarray(triangle_surface, dtype=np.int32),
               "embedded": np.ascontiguousarray(embedded, dtype=np.int64), "algorithm": algorithm,
-              "optimize": optimize}
+              "optimize": optimize,
+              "triangle_body": np.zeros(len(triangles), np.int64) if triangle_body is None
+              else np.ascontiguousarray(triangle_body, dtype=np.int64),
+              "embedded_body": np.zeros(len(embedded), np.int64) if embedded_body is None
+              else np.ascontiguousarray(embedded_body, dtype=np.int64)}
     return worker.call("mesh_on_nodes", kwargs, where=where, phase=f"volume mesh ({algorithm}) on the nodes",
                        timeout=timeout)
 

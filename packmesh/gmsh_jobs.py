@@ -321,24 +321,26 @@ def _collect_triangles(surfaces: list[int]) -> SurfaceMesh:
 
 
 def _add_discrete_surfaces(points: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray) -> list[int]:
-    """Add one discrete surface per tag in ``triangle_surface``; node tag = point index + 1.
+    """Add one discrete surface per distinct value of ``triangle_surface``, numbered from 1 in
+    sorted order (the returned list); node tag = point index + 1.
 
     Each boundary node is added once, to the first surface that uses it; elements may refer to
     nodes of other entities, so shared edges need no duplicated nodes.
     """
-    tags = sorted(int(s) for s in np.unique(triangle_surface))
+    values, entity = np.unique(triangle_surface, return_inverse=True)
+    tags = list(range(1, len(values) + 1))
     owned = np.zeros(len(points), dtype=bool)
     next_element = 1
     for s in tags:
         gmsh.model.addDiscreteEntity(2, s)
     for s in tags:
-        tri = triangles[triangle_surface == s]
+        tri = triangles[entity == s - 1]
         nodes = np.unique(tri)
         new = nodes[~owned[nodes]]
         owned[new] = True
         gmsh.model.mesh.addNodes(2, s, (new + 1).tolist(), points[new].ravel().tolist())
     for s in tags:
-        tri = triangles[triangle_surface == s]
+        tri = triangles[entity == s - 1]
         elements = list(range(next_element, next_element + len(tri)))
         gmsh.model.mesh.addElementsByType(s, 2, elements, (tri + 1).ravel().tolist())
         next_element += len(tri)
@@ -351,22 +353,31 @@ def _embed_points(points: np.ndarray, embedded: np.ndarray, volume: int) -> None
     for tag in tags:
         gmsh.model.addDiscreteEntity(0, tag)
         gmsh.model.mesh.addNodes(0, tag, [tag], points[tag - 1].tolist())
-    gmsh.model.mesh.embed(0, tags, 3, volume)
+    if tags:
+        gmsh.model.mesh.embed(0, tags, 3, volume)
 
 
 def mesh_on_nodes(points: np.ndarray, triangles: np.ndarray, triangle_surface: np.ndarray, embedded: np.ndarray,
-                  algorithm: str = "hxt", optimize: bool = True) -> tuple[VolumeMesh, VolumeMesh | None]:
+                  algorithm: str = "hxt", optimize: bool = True, triangle_body: np.ndarray | None = None,
+                  embedded_body: np.ndarray | None = None) -> tuple[VolumeMesh, VolumeMesh | None]:
     """Job: tetrahedralise the region bounded by ``triangles`` with exactly the given nodes (the
     arguments and result are those of :func:`packmesh.gmsh_adapter.mesh_on_nodes`). The first
     mesh is made without optimisation; with ``optimize`` gmsh's default tetrahedron optimiser
-    then runs on it."""
+    then runs on it. Each body (``triangle_body``, ``embedded_body``) is a volume of its own:
+    the discrete surfaces are those of each (surface tag, body) pair."""
+    tri_body = np.zeros(len(triangles), np.int64) if triangle_body is None else triangle_body
+    node_body = np.zeros(len(embedded), np.int64) if embedded_body is None else embedded_body
     _new_session()
     try:
-        surfaces = _add_discrete_surfaces(points, triangles, triangle_surface)
-        loop = gmsh.model.geo.addSurfaceLoop(surfaces)
-        volume = gmsh.model.geo.addVolume([loop])
+        pairs, entity = np.unique(np.stack([tri_body, triangle_surface]), axis=1, return_inverse=True)
+        surfaces = _add_discrete_surfaces(points, triangles, entity.reshape(-1))
+        volumes = []
+        for b in np.unique(tri_body):
+            loop = gmsh.model.geo.addSurfaceLoop([surfaces[k] for k in np.flatnonzero(pairs[0] == b)])
+            volumes.append(gmsh.model.geo.addVolume([loop]))
         gmsh.model.geo.synchronize()
-        _embed_points(points, embedded, volume)
+        for b, volume in zip(np.unique(tri_body), volumes):
+            _embed_points(points, embedded[node_body == b], volume)
         for name, value in (
             ("Mesh.MeshSizeExtendFromBoundary", 0),
             ("Mesh.MeshSizeFromPoints", 0),

@@ -37,6 +37,8 @@ from .boundary_nodes import feature_class, feature_edges, independent_set, surfa
 from .errors import GeometryError, InputError
 from .geometry import Container, Wall
 from .metrics.nodes import voronoi_candidates
+from .surface_flips import delaunay_flips
+from .wall_projection import wall_projector
 
 BOUNDARY_NODES = ("interior", "wall", "thinned")
 # No exported interior node is closer than this fraction of the interior spacing to a boundary node.
@@ -108,6 +110,7 @@ _FEATURE_TOLERANCE = 0.1
 _NEAR_WALL = 0.25
 # The report's ``triangles`` of a node set whose surface triangles are its carved Delaunay faces.
 CARVED = "Delaunay, carved to the container"
+GMSH_FLIPPED = "gmsh's surface mesh, Delaunay-flipped on the wall"
 
 
 @dataclass(frozen=True)
@@ -279,13 +282,17 @@ def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.nd
     container (:func:`packmesh.tetra.carved_surface`), each tagged with the surface of the wall
     point nearest its centroid. The relaxation moves the boundary nodes off the shape gmsh's
     triangles were made for (their smallest angle drops from about 39 to 25 degrees on the
-    bracket, 26 to 12 on its STL); where the carve does not close, gmsh's triangles stay."""
+    bracket, 26 to 12 on its STL); where the carve does not close, gmsh's triangles stay, mended
+    by Delaunay flips on the wall (:func:`packmesh.surface_flips.delaunay_flips`)."""
     try:
         faces = tetra.carved_surface(nodes.points, nodes.kind, container, str(container.source), shift)
         tags = _check_on_wall(nodes, faces, container, d)
     except GeometryError as exc:
-        kept = "gmsh's surface mesh" if len(nodes.triangles) else "none"
-        return replace(nodes, info={**nodes.info, "triangles": f"{kept} ({exc})"})
+        if len(nodes.triangles) == 0:
+            return replace(nodes, info={**nodes.info, "triangles": f"none ({exc})"})
+        faces, flips = delaunay_flips(nodes.points, nodes.triangles, container.wall, d)
+        return replace(nodes, triangles=faces, triangle_surface=face_surfaces(nodes.points, faces, container.wall, d),
+                       info={**nodes.info, "triangles": f"{GMSH_FLIPPED} ({flips} flips; {exc})"})
     return replace(nodes, triangles=faces, triangle_surface=tags,
                    info={**nodes.info, "triangles": CARVED})
 
@@ -400,47 +407,6 @@ def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
     ab = b - a
     t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
     return a + t[:, None] * ab
-
-
-def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """(k, 3) the point of each triangle (k, 3, 3) closest to the point p (k, 3)."""
-    from . import node_kernels
-
-    return node_kernels.closest_on_triangles(np.ascontiguousarray(p, dtype=np.float64),
-                                             np.ascontiguousarray(tri, dtype=np.float64))
-
-
-def wall_projector(wall: Wall, start: np.ndarray, reach: float, surface: np.ndarray | None = None):
-    """A function mapping (m, 3) points, each within ``reach`` of the same row of ``start``
-    (m, 3), to (the closest point of the wall (m, 3), the index of its wall triangle (m,)).
-    The candidate triangles of each row (those whose bounding ball comes within 2 ``reach``
-    of its start) are found once; with ``surface`` (m,) surface tags, a row's candidates are
-    those of its own surface where that surface comes near (a reparametrised STL's patch tags
-    need not be the wall's)."""
-    c = wall.corners
-    centroid = c.mean(1)
-    size = np.max(np.linalg.norm(c - centroid[:, None], axis=2), axis=1)
-    lists = cKDTree(centroid).query_ball_point(start, 2.0 * reach + float(size.max()))
-    owner = np.repeat(np.arange(len(start)), [len(x) for x in lists])
-    tri = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists] + [np.zeros(0, np.int64)])
-    close = np.linalg.norm(centroid[tri] - start[owner], axis=1) < 2.0 * reach + size[tri]
-    # nor is a triangle whose plane is farther (a lower bound of its distance)
-    normal = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
-    close &= np.abs(np.einsum("ij,ij->i", start[owner] - c[tri, 0], normal[tri])) < 2.0 * reach
-    if surface is not None:  # each point stays on its own surface, where that surface is near it
-        same = close & (wall.surface[tri] == surface[owner])
-        close &= ~np.isin(owner, owner[same]) | same
-    owner, tri = owner[close], tri[close]
-    first = np.searchsorted(owner, np.arange(len(start) + 1))
-    corners = np.ascontiguousarray(c, dtype=np.float64)
-
-    def project(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from . import node_kernels
-
-        return node_kernels.project(np.ascontiguousarray(p, dtype=np.float64), first, tri, corners)
-
-    return project
 
 
 def _edge_projector(wall: Wall):

@@ -29,6 +29,7 @@ from .tet_quality import (
     repair_slivers,
     tet_volumes,
 )
+from .wall_projection import wall_projector
 
 # meshio loads on the first write of a format it writes (its import costs a tenth of a second)
 meshio = _lazy.Module("meshio")
@@ -39,6 +40,9 @@ _DUPLICATE_TOL = 1e-9
 # singular for finite elements (co-planar or co-spherical nodes can give such a tetrahedron).
 _FLAT_VOLUME = 1e-10
 _NEEDS_TRIANGLES = "tetra needs the surface triangulation of the boundary nodes"
+# A tetrahedron whose centroid lies outside the container by more than this fraction of its
+# longest edge e cuts across the wall: a chord of a wall curved at radius e lies e / 8 off it.
+_OUTSIDE_TOLERANCE = 0.125
 # A Delaunay tetrahedron of a carved node set whose volume is below this fraction of the mean
 # is a flat sliver on a planar wall (four co-planar boundary nodes), not part of the volume.
 _CARVE_FLAT = 1e-6
@@ -234,6 +238,77 @@ def check_nodes(points: np.ndarray, kind: np.ndarray, triangles: np.ndarray, whe
                          f"({unshared} edges not shared by exactly two)")
 
 
+def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which body each of the (T, 3) outward ``triangles`` and each ``interior`` node (K,) belongs to:
+    ((T,), (K,)) body numbers from 0.
+
+    A body is one outer shell (a vertex-connected part of the surface enclosing positive volume)
+    with the cavities (shells of negative volume) that it encloses most tightly; a node belongs to
+    the innermost outer shell around it. gmsh meshes each body as a volume of its own: one volume
+    bounded by shells that lie apart has no single surface loop. GeometryError for an interior
+    node outside every outer shell."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from .surface import shell_volumes
+
+    edges = triangles[:, [0, 1, 1, 2]].reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(points), len(points)))
+    _, vertex_shell = connected_components(graph, directed=False)
+    _, shell = np.unique(vertex_shell[triangles[:, 0]], return_inverse=True)
+    volume = shell_volumes(points, triangles, shell)
+    outer = np.flatnonzero(volume > 0.0)
+    if len(outer) <= 1:
+        return np.zeros(len(triangles), np.int64), np.zeros(len(interior), np.int64)
+    by_shell = np.argsort(shell, kind="stable")
+    first_vertex = triangles[by_shell[np.searchsorted(shell[by_shell], np.arange(len(volume)))], 0]
+    queries = np.concatenate([points[interior], points[first_vertex]])
+    owner = np.full(len(queries), -1, dtype=np.int64)
+    for b in outer[np.argsort(-volume[outer])]:  # innermost last, so it wins
+        inside = geometry._RayLocator(points, triangles[shell == b], signed=False).winding(queries) % 2 == 1
+        owner[inside] = b
+    node_owner, shell_owner = owner[: len(interior)], owner[len(interior):]
+    shell_owner[outer] = outer
+    if np.any(shell_owner < 0):
+        raise GeometryError(f"a cavity of the boundary triangles ({int(np.count_nonzero(shell_owner < 0))} shells of "
+                            "negative volume) lies inside no outer shell")
+    if np.any(node_owner < 0):
+        k = int(interior[np.argmax(node_owner < 0)])
+        raise GeometryError(f"interior node {k} at {points[k].tolist()} lies outside every shell of the boundary "
+                            "triangles")
+    _, body = np.unique(outer, return_inverse=True)
+    index = np.full(len(volume), -1, dtype=np.int64)
+    index[outer] = body
+    return index[shell_owner[shell]], index[node_owner]
+
+
+def outside_tetrahedra(points: np.ndarray, tets: np.ndarray, wall: geometry.Wall) -> tuple[int, float, float]:
+    """How the (M, 4) ``tets`` on (N, 3) ``points`` stay inside the closed ``wall``: (the number
+    whose centroid lies outside it, the largest such distance from the wall, that distance over
+    the tetrahedron's longest edge; 0 where none lies outside)."""
+    centroid = points[tets].mean(axis=1)
+    # either orientation: a node set from elsewhere may bring its triangles facing inward
+    out = np.flatnonzero(geometry._RayLocator(wall.vertices, wall.triangles).winding(centroid) == 0)
+    if len(out) == 0:
+        return 0, 0.0, 0.0
+    c = points[tets[out]]
+    edge = np.max(np.linalg.norm(c[:, [0, 0, 0, 1, 1, 2]] - c[:, [1, 2, 3, 2, 3, 3]], axis=2), axis=1)
+    # every corner is a node inside or on the wall, so the wall is within an edge of the centroid
+    foot, _ = wall_projector(wall, centroid[out], float(edge.max()))(centroid[out])
+    distance = np.linalg.norm(foot - centroid[out], axis=1)
+    return int(len(out)), float(distance.max()), float(np.max(distance / edge))
+
+
+def _wall(source, arrays: dict, points: np.ndarray, triangles: np.ndarray) -> geometry.Wall:
+    """The container's wall of a Packing or of arrays that keep it; else (a node set from
+    elsewhere) the surface of its boundary triangles."""
+    if hasattr(source, "container"):
+        return source.container.wall
+    if "wall_vertices" in arrays:
+        return geometry.Wall(arrays["wall_vertices"], arrays["wall_triangles"], arrays["wall_surface"])
+    return geometry.Wall(points, triangles, np.zeros(len(triangles), np.int32))
+
+
 def _volume_group(groups: np.ndarray, names: np.ndarray) -> tuple[int, str]:
     """The physical volume of the tetrahedra: the packing's one physical volume if it has
     exactly one, else a new group 'container' (the npz does not say which tet is in which)."""
@@ -241,6 +316,37 @@ def _volume_group(groups: np.ndarray, names: np.ndarray) -> tuple[int, str]:
     if len(vols) == 1:
         return vols[0]
     return max([t for t, _ in vols], default=0) + 1, "container"
+
+
+def _gmsh_mesh(points: np.ndarray, triangles: np.ndarray, tri_surface: np.ndarray, interior: np.ndarray,
+               algorithms: tuple[str, ...], optimize: bool, where: str, timeout: float | None):
+    """gmsh's mesh on exactly the nodes by the first of ``algorithms`` that makes one, each body
+    (:func:`bodies`) a volume: (raw tets (M, 4), the mesh to repair, the algorithm, the failures
+    of those tried before it). GeometryError if none does."""
+    triangle_body, interior_body = bodies(points, triangles, interior)
+    failures = []
+    for algorithm in algorithms:
+        try:
+            raw_mesh, optimised_mesh = gmsh_adapter.mesh_on_nodes(
+                points, triangles, tri_surface, interior, algorithm, optimize, where=where, timeout=timeout,
+                triangle_body=triangle_body, embedded_body=interior_body
+            )
+            return raw_mesh.tets, optimised_mesh if optimize else raw_mesh, algorithm, failures
+        except GmshTimeoutError:
+            raise
+        except GeometryError as exc:
+            failures.append(f"{algorithm}: {exc}")
+    raise GeometryError(f"{where}: no tetrahedral mesh on exactly the packing's nodes ({'; '.join(failures)})")
+
+
+def _check_inside(points: np.ndarray, tets: np.ndarray, wall: geometry.Wall, where: str) -> tuple[int, float, float]:
+    """:func:`outside_tetrahedra`; GeometryError where a tetrahedron cuts across the wall."""
+    n_outside, outside, share = outside_tetrahedra(points, tets, wall)
+    if share > _OUTSIDE_TOLERANCE:
+        raise GeometryError(f"{where}: {n_outside} tetrahedra cut across the wall (a centroid {outside:.3g} outside "
+                            f"the container, {share:.2f} of its longest edge): the boundary triangles do not "
+                            "follow the container's surface")
+    return n_outside, outside, share
 
 
 def mesh_packing(
@@ -264,26 +370,14 @@ def mesh_packing(
         triangles, tri_surface = _carved(source, a, points, kind, where)
     check_nodes(points, kind, triangles, where)
     interior = np.flatnonzero(kind == 0)
-    failures = []
-    for algorithm in algorithms:
-        try:
-            raw_mesh, optimised_mesh = gmsh_adapter.mesh_on_nodes(
-                points, triangles, tri_surface, interior, algorithm, optimize, where=where, timeout=gmsh_timeout
-            )
-            raw = raw_mesh.tets
-            vm = optimised_mesh if optimize else raw_mesh
-            break
-        except GmshTimeoutError:
-            raise
-        except GeometryError as exc:
-            failures.append(f"{algorithm}: {exc}")
-    else:
-        raise GeometryError(f"{where}: no tetrahedral mesh on exactly the packing's nodes ({'; '.join(failures)})")
+    raw, vm, algorithm, failures = _gmsh_mesh(points, triangles, tri_surface, interior, algorithms, optimize, where,
+                                              gmsh_timeout)
     optimised = quality(points, orient_positive(points, vm.tets)) if optimize else None
     tets, flips = repair_slivers(points, vm.tets, REPAIR_ANGLE) if optimize else (orient_positive(points, vm.tets), 0)
     # gmsh's raw mesh can hold a few (4 of about 4,800 in one 300-sphere cube); optimiser and flips remove them
     volumes = tet_volumes(points, tets)
     check_flat(volumes, tets, where, "" if optimize else " (optimize=True repairs them)")
+    n_outside, outside, outside_share = _check_inside(points, tets, _wall(source, a, points, triangles), where)
     faces = boundary_faces(tets)
     face_surface = face_tags(faces, triangles, tri_surface, where)
     sp = {int(s): int(p) for s, p in np.asarray(a.get("surface_physical", np.zeros((0, 2)))).reshape(-1, 2)}
@@ -318,6 +412,9 @@ def mesh_packing(
         "flips": flips,
         **final,
         "n_below_10deg_boundary_only": int(np.count_nonzero((worst < 10.0) & np.all(kind[tets] == 1, axis=1))),
+        "n_outside": n_outside,
+        "max_outside": outside,
+        "max_outside_per_edge": outside_share,
         "seconds": round(time.perf_counter() - t0, 3),
     }
     if len(used) != len(points):

@@ -8,7 +8,7 @@ from conftest import inside_bracket, inside_cube
 from scipy.spatial import cKDTree
 
 import packmesh
-from packmesh import node_export, tetra
+from packmesh import node_export, tetra, wall_projection
 from packmesh.boundary_nodes import feature_class
 from packmesh.errors import InputError
 from packmesh.metrics import node_quality
@@ -198,7 +198,7 @@ def test_closest_point_on_triangles_including_degenerate_ones():
     tri = rng.normal(size=(300, 3, 3))
     tri[:20, 2] = tri[:20, 0] + 0.4 * (tri[:20, 1] - tri[:20, 0])
     tri[20:30, 1:] = tri[20:30, :1]
-    q = node_export.closest_on_triangles(p, tri)
+    q = wall_projection.closest_on_triangles(p, tri)
     dist = np.linalg.norm(q - p, axis=1)
     assert np.all(dist <= _brute_closest(p, tri) + 1e-12)
     # on the triangle: the areas of the three sub-triangles add up to the triangle's
@@ -220,8 +220,8 @@ def test_wall_projector_finds_the_closest_wall_point(geometries):
     rng = np.random.default_rng(1)
     start = wall.corners[rng.integers(0, len(wall.corners), 200)].mean(axis=1)
     start = start + rng.normal(scale=0.01, size=start.shape)
-    near, which = node_export.wall_projector(wall, start, 0.03)(start)
-    every = node_export.closest_on_triangles(np.repeat(start, len(wall.corners), axis=0),
+    near, which = wall_projection.wall_projector(wall, start, 0.03)(start)
+    every = wall_projection.closest_on_triangles(np.repeat(start, len(wall.corners), axis=0),
                                              np.tile(wall.corners, (len(start), 1, 1)))
     best = np.linalg.norm(every.reshape(len(start), -1, 3) - start[:, None], axis=2).min(axis=1)
     assert np.allclose(np.linalg.norm(near - start, axis=1), best, atol=1e-14)
@@ -244,7 +244,7 @@ def test_surface_relaxation_spreads_the_closest_pairs(geometries, monkeypatch):
 
     x, closest = relaxed()
     assert closest > 0.93 * d
-    near, which = node_export.wall_projector(container.wall, x, 0.1 * d)(x)
+    near, which = wall_projection.wall_projector(container.wall, x, 0.1 * d)(x)
     assert np.linalg.norm(near - x, axis=1).max() < 1e-9 * d
     face = feature_class(nodes.points, container.wall, node_export._FEATURE_TOLERANCE * d) == 2
     assert np.array_equal(container.wall.surface[which[face]], nodes.surface_tag[face])

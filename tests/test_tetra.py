@@ -351,3 +351,56 @@ def test_carve_refuses_parts_that_touch_along_an_edge():
     kind[tets[a]] = 1  # one of them alone is a closed manifold surface
     chosen = chosen[:1]
     assert len(tetra.carved_surface(points, kind, container, "one tetrahedron")) == 4
+
+
+def _box(lo, hi, inward=False):
+    """The 8 corners and 12 outward (or inward) triangles of an axis-aligned box."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)] for k in range(8)])
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    tri = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    return corners, tri[:, ::-1] if inward else tri
+
+
+def test_bodies_of_nested_and_separate_shells():
+    """A hollow box with a box in its cavity and a box apart: three bodies, the cavity with the
+    box around it, each interior node with the innermost outer shell around it."""
+    shells = [_box([0, 0, 0], [3, 3, 3]), _box([0.5] * 3, [2.5] * 3, inward=True), _box([1] * 3, [2] * 3),
+              _box([4, 0, 0], [5, 1, 1])]
+    points = np.concatenate([c for c, _ in shells])
+    triangles = np.concatenate([t + 8 * k for k, (_, t) in enumerate(shells)])
+    nodes = np.array([[0.25, 0.25, 0.25], [1.5, 1.5, 1.5], [4.5, 0.5, 0.5], [2.8, 0.2, 2.9]])
+    points = np.concatenate([points, nodes])
+    interior = np.arange(32, 36)
+    tri_body, node_body = tetra.bodies(points, triangles, interior)
+    shell_body = tri_body.reshape(4, 12)
+    assert np.all(shell_body == shell_body[:, :1])  # each shell in one body
+    outer, cavity, inner, apart = shell_body[:, 0]
+    assert outer == cavity and len({outer, inner, apart}) == 3
+    assert node_body.tolist() == [outer, inner, apart, outer]
+    with pytest.raises(GeometryError, match="outside every shell"):
+        tetra.bodies(np.concatenate([points, [[3.5, 0.5, 0.5]]]), triangles, np.append(interior, 36))
+
+
+def test_bodies_apart_are_meshed_each(tmp_path):
+    """Two boxes apart in one file: one volume per body, every node used, the volume exact and
+    no tetrahedron outside (one surface loop over both would give gmsh no volume at all)."""
+    geo = tmp_path / "apart.geo"
+    geo.write_text('SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 1};\nBox(2) = {1.6, 0, 0, 1, 1, 1};\n')
+    packing = packmesh.pack(geo, n=300, seed=0)
+    mesh = packmesh.mesh_packing(packing)
+    assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
+    assert tetra.tet_volumes(mesh.points, mesh.tets).sum() == pytest.approx(2.0, rel=1e-9)
+    assert mesh.report["n_outside"] == 0
+    left = mesh.points[mesh.tets][:, :, 0] < 1.3
+    assert np.all(left.all(axis=1) | ~left.any(axis=1))  # no tetrahedron spans the gap
+
+
+def test_tetrahedra_across_the_wall_are_refused(cube):
+    """Nodes meshed against a container they do not fill (the wall shrunk to 0.8 about the
+    centre): the mesh would reach outside it, so it is refused rather than written."""
+    cloud = dict(tetra._source_arrays(cube[0])[1])
+    cloud["wall_vertices"] = 0.5 + 0.8 * (cloud["wall_vertices"] - 0.5)
+    with pytest.raises(GeometryError, match="cut across the wall"):
+        packmesh.mesh_packing(cloud)
+    assert cube[1].report["n_outside"] == 0 and cube[1].report["max_outside_per_edge"] == 0.0

@@ -1,0 +1,113 @@
+"""Delaunay edge flips of a surface triangulation whose nodes lie on the wall.
+
+The default node export relaxes gmsh's surface nodes along the wall, so gmsh's triangles no
+longer fit them: some become needles, and a face node pulled onto a feature edge leaves a
+triangle of three nodes on one line. Where the node set's own carved surface does not close,
+those triangles are what ``tetra`` meshes inside, and gmsh's volume mesher cannot recover such a
+surface without a Steiner point. Lawson's flips mend it without moving a node: an edge whose two
+opposite angles sum to more than pi is replaced by the other diagonal of its two triangles, as
+long as that diagonal keeps to the wall (no chord across a feature edge) and the two new
+triangles face the way the old ones did.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import Wall
+from .wall_projection import wall_projector
+
+# A flip's new edge may lie this much farther off the wall than the edge it replaces, in units
+# of its length: the sagitta of a wall curved at a few spacings, not a chord across a crease.
+_OFF_WALL = 0.02
+# The flips stop after this many rounds (each flips a set of edges that share no triangle).
+_ROUNDS = 100
+
+
+def _angle(apex: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k,) the angle at ``apex`` (k, 3) between the directions to ``a`` and ``b`` (k, 3)."""
+    u, v = a - apex, b - apex
+    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
+
+
+def _off_wall(points: np.ndarray, wall: Wall, reach: float) -> np.ndarray:
+    """(k,) the distance of each (k, 3) point from the wall; inf where it is farther than ``reach``."""
+    foot, which = wall_projector(wall, points, reach)(points)
+    return np.where(which >= 0, np.linalg.norm(foot - points, axis=1), np.inf)
+
+
+def _candidates(points: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The edges of the (T, 3) outward triangles ``tri`` that break the Delaunay condition: the
+    (k,) two triangles t1, t2 of each, its ends a, b (t1 runs a to b) and the opposite corners c
+    (of t1) and d (of t2), and how far the opposite angles exceed pi; sorted by that, largest
+    first. Edges whose other diagonal is an edge already are left out."""
+    n = len(points)
+    half = tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
+    owner = np.repeat(np.arange(len(tri)), 3)
+    opposite = tri[:, [2, 0, 1]].reshape(-1)
+    key = half[:, 0] * n + half[:, 1]
+    order = np.argsort(key)
+    twin_key = half[:, 1] * n + half[:, 0]
+    pos = np.minimum(np.searchsorted(key[order], twin_key), len(key) - 1)
+    twin = order[pos]
+    first = (key[twin] == twin_key) & (half[:, 0] < half[:, 1])
+    e = np.flatnonzero(first)
+    t = twin[e]
+    a, b, c, d = half[e, 0], half[e, 1], opposite[e], opposite[t]
+    excess = _angle(points[c], points[a], points[b]) + _angle(points[d], points[a], points[b]) - np.pi
+    bad = excess > 1e-9
+    e, t, a, b, c, d, excess = e[bad], t[bad], a[bad], b[bad], c[bad], d[bad], excess[bad]
+    edges = np.unique(np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1]))
+    exists = np.isin(np.minimum(c, d) * n + np.maximum(c, d), edges)
+    keep = ~exists & (c != d)
+    rank = np.argsort(-excess[keep], kind="stable")
+    return tuple(x[keep][rank] for x in (owner[e], owner[t], a, b, c, d, excess))
+
+
+def _faces_agree(points: np.ndarray, t1: np.ndarray, t2: np.ndarray, a, b, c, d) -> np.ndarray:
+    """(k,) whether the new triangles (a, d, c) and (d, b, c) face the way the old pair (a, b, c),
+    (b, a, d) does, and bend no more than the old pair where that pair is not flat."""
+    p = points
+    old = np.cross(p[b] - p[a], p[c] - p[a]) + np.cross(p[a] - p[b], p[d] - p[b])
+    n1 = np.cross(p[d] - p[a], p[c] - p[a])
+    n2 = np.cross(p[b] - p[d], p[c] - p[d])
+
+    def unit(v):
+        return v / np.maximum(np.linalg.norm(v, axis=1), 1e-300)[:, None]
+
+    o1, o2 = unit(np.cross(p[b] - p[a], p[c] - p[a])), unit(np.cross(p[a] - p[b], p[d] - p[b]))
+    bend_old = np.where(np.linalg.norm(o1, axis=1) > 0.5, np.einsum("ij,ij->i", o1, o2), -1.0)
+    bend_new = np.einsum("ij,ij->i", unit(n1), unit(n2))
+    facing = (np.einsum("ij,ij->i", n1, old) > 0) & (np.einsum("ij,ij->i", n2, old) > 0)
+    return facing & (bend_new >= np.minimum(bend_old, np.cos(np.radians(20.0))))
+
+
+def delaunay_flips(points: np.ndarray, triangles: np.ndarray, wall: Wall, spacing: float) -> tuple[np.ndarray, int]:
+    """The (T, 3) outward ``triangles`` on the wall nodes ``points`` (N, 3), about ``spacing``
+    apart, with Lawson's flips applied until every edge is Delaunay or cannot be flipped; and
+    the number of flips. Only flips whose new edge keeps to the wall and whose new triangles
+    face outward are made, so no node moves and the surface stays closed and oriented."""
+    tri = np.asarray(triangles, dtype=np.int64).copy()
+    flips = 0
+    for _ in range(_ROUNDS):
+        t1, t2, a, b, c, d, _ = _candidates(points, tri)
+        if len(t1) == 0:
+            break
+        ok = _faces_agree(points, t1, t2, a, b, c, d)
+        new_mid, old_mid = 0.5 * (points[c] + points[d]), 0.5 * (points[a] + points[b])
+        reach = 2.0 * spacing
+        ok &= _off_wall(new_mid, wall, reach) <= _off_wall(old_mid, wall, reach) + _OFF_WALL * np.linalg.norm(
+            points[c] - points[d], axis=1)
+        used = np.zeros(len(tri), bool)
+        chosen = []
+        for k in np.flatnonzero(ok):  # largest excess first; no triangle flipped twice in a round
+            if not used[t1[k]] and not used[t2[k]]:
+                used[t1[k]] = used[t2[k]] = True
+                chosen.append(k)
+        if not chosen:
+            break
+        k = np.asarray(chosen)
+        tri[t1[k]] = np.stack([a[k], d[k], c[k]], axis=1)
+        tri[t2[k]] = np.stack([d[k], b[k], c[k]], axis=1)
+        flips += len(k)
+    return tri, flips
