@@ -28,6 +28,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import boundary as boundary_mod
@@ -109,6 +111,8 @@ _FEATURE_TOLERANCE = 0.1
 # a chord across a feature (see _off_wall).
 _NEAR_WALL = 0.25
 # The report's ``triangles`` of a node set whose surface triangles are its carved Delaunay faces.
+# Boundary nodes closer than this many spacings after their relaxation are one node.
+_COINCIDENT = 0.1
 CARVED = "Delaunay, carved to the container"
 GMSH_FLIPPED = "gmsh's surface mesh, Delaunay-flipped on the wall"
 
@@ -186,6 +190,32 @@ def combine(centres: np.ndarray, radius: np.ndarray, walls: BoundarySpheres, inf
     )
 
 
+def _merge_coincident(nodes: BoundarySpheres, d: float) -> tuple[BoundarySpheres, int]:
+    """``nodes`` with each group of nodes closer than ``_COINCIDENT`` d merged into its first,
+    their triangles re-indexed (those left with a repeated node dropped, and both of a pair
+    left on the same three nodes, with a node no triangle keeps), and how many nodes went.
+    Nodes pushed past the free end of a feature edge (engraved text's) all stop at that end,
+    where their repulsion has no direction left to separate them."""
+    pairs = cKDTree(nodes.points).query_pairs(_COINCIDENT * d, output_type="ndarray")
+    if len(pairs) == 0:
+        return nodes, 0
+    n = len(nodes)
+    _, label = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                                    directed=False)
+    first = np.full(label.max() + 1, n, dtype=np.int64)
+    np.minimum.at(first, label, np.arange(n))
+    tri, tri_surface = first[label][nodes.triangles], nodes.triangle_surface
+    proper = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 2] != tri[:, 0])
+    tri, tri_surface = tri[proper], tri_surface[proper]
+    # a collapse across a triangle's far edge leaves it twice, facing both ways: a fin, not wall
+    _, inverse, counts = np.unique(np.sort(tri, axis=1), axis=0, return_inverse=True, return_counts=True)
+    single = counts[inverse.reshape(-1)] == 1
+    tri, tri_surface = tri[single], tri_surface[single]
+    keep = np.unique(first[label]) if len(nodes.triangles) == 0 else np.unique(tri)  # a fin's apex goes too
+    out = _subset(nodes, keep)
+    return replace(out, triangles=np.searchsorted(keep, tri), triangle_surface=tri_surface), n - len(keep)
+
+
 def _subset(walls: BoundarySpheres, keep: np.ndarray) -> BoundarySpheres:
     """The boundary nodes ``keep`` without triangles (they would join removed nodes)."""
     return replace(walls, points=walls.points[keep], radius=walls.radius[keep], normal=walls.normal[keep],
@@ -218,7 +248,7 @@ def export_nodes(
         nodes = replace(_subset(walls, keep), radius=np.full(len(keep), 0.5 * d),
                         method=f"boundary spheres thinned to the spacing ({exc})")
     surface = relax_surface(nodes.points, nodes.normal, nodes.surface_tag, container.wall, d)
-    nodes = replace(nodes, points=surface, normal=_normals(nodes, surface))
+    nodes, merged = _merge_coincident(replace(nodes, points=surface, normal=_normals(nodes, surface)), d)
     clearance = node_relax.Clearance(container, d)
     inner, band = relax_band(centres, nodes.points, d, container, clearance=clearance)
     added, tets = 0, None
@@ -245,6 +275,7 @@ def export_nodes(
         "n_boundary": len(nodes),
         "n_relaxed": int(band),
         "n_added_in_pockets": added,
+        "n_merged_on_wall": merged,
         "min_gap": MIN_GAP,
     }
     relaxation = f"{_ODT_ITERATIONS} ODT steps of {_ODT_OMEGA}, {_SPREAD_ITERATIONS} of a repulsion at {SPREAD} d"

@@ -99,10 +99,13 @@ def delaunay_flips(points: np.ndarray, triangles: np.ndarray, wall: Wall, spacin
         ok &= _off_wall(new_mid, wall, reach) <= _off_wall(old_mid, wall, reach) + _OFF_WALL * np.linalg.norm(
             points[c] - points[d], axis=1)
         used = np.zeros(len(tri), bool)
+        made: set[tuple[int, int]] = set()
         chosen = []
         for k in np.flatnonzero(ok):  # largest excess first; no triangle flipped twice in a round
-            if not used[t1[k]] and not used[t2[k]]:
+            edge = (int(min(c[k], d[k])), int(max(c[k], d[k])))
+            if not used[t1[k]] and not used[t2[k]] and edge not in made:  # nor one new edge made twice
                 used[t1[k]] = used[t2[k]] = True
+                made.add(edge)
                 chosen.append(k)
         if not chosen:
             break

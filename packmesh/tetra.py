@@ -40,6 +40,8 @@ _DUPLICATE_TOL = 1e-9
 # singular for finite elements (co-planar or co-spherical nodes can give such a tetrahedron).
 _FLAT_VOLUME = 1e-10
 _NEEDS_TRIANGLES = "tetra needs the surface triangulation of the boundary nodes"
+# Caps (boundary slivers) exposed by peeling are peeled in turn, at most this many times.
+_PEEL_PASSES = 3
 # A tetrahedron whose centroid lies outside the container by more than this fraction of its
 # longest edge e cuts across the wall: a chord of a wall curved at radius e lies e / 8 off it.
 _OUTSIDE_TOLERANCE = 0.125
@@ -182,7 +184,7 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
     tets = orient_positive(points, node_relax.delaunay(points, shift, where).astype(np.int64))
     vol = tet_volumes(points, tets)
     centroid = points[tets].mean(axis=1)
-    tets = tets[(vol > _CARVE_FLAT * vol.mean()) & container.contains(centroid)]
+    tets = _peel_caps(points, kind, tets[(vol > _CARVE_FLAT * vol.mean()) & container.contains(centroid)])
     faces = boundary_faces(tets)
     bad = int(np.count_nonzero(np.any(kind[faces] != 1, axis=1)))
     missing = int(np.count_nonzero(kind == 1) - len(np.unique(faces[np.all(kind[faces] == 1, axis=1)])))
@@ -196,6 +198,33 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
         raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not a "
                             f"manifold surface ({unshared} edges not shared by exactly two)")
     return faces
+
+
+def _exposed_faces(tets: np.ndarray) -> np.ndarray:
+    """(M,) how many faces of each of the (M, 4) ``tets`` belong to no other of them."""
+    faces = np.sort(tets[:, [0, 1, 2, 0, 1, 3, 0, 2, 3, 1, 2, 3]].reshape(-1, 3), axis=1).astype(np.int64)
+    n = int(faces.max()) + 1 if len(faces) else 1
+    _, inverse, counts = np.unique((faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2], return_inverse=True,
+                                   return_counts=True)
+    return (counts[inverse] == 1).reshape(-1, 4).sum(axis=1)
+
+
+def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """The (M, 4) carved ``tets`` without their caps: tetrahedra of four boundary nodes with two
+    faces on the boundary and a dihedral angle below REPAIR_ANGLE. Four wall nodes of a curved
+    wall that are nearly co-planar make such a sliver, which the boundary keeps (boundary faces
+    are never flipped); without it the boundary is its other two faces, on the same four wall
+    nodes (a 2-2 flip of the surface)."""
+    for _ in range(_PEEL_PASSES):
+        cand = np.flatnonzero(np.all(kind[tets] == 1, axis=1))
+        if len(cand) == 0:
+            break
+        cand = cand[dihedral_angles(points, tets[cand]).min(axis=1) < REPAIR_ANGLE]
+        cand = cand[_exposed_faces(tets)[cand] == 2]
+        if len(cand) == 0:
+            break
+        tets = np.delete(tets, cand, axis=0)
+    return tets
 
 
 def unshared_edges(triangles: np.ndarray) -> int:

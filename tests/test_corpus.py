@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import packmesh
 from packmesh.errors import PackmeshError
@@ -53,5 +54,9 @@ def test_corpus_file_packs_or_is_refused(path):
     w = winding_numbers(wall.vertices, wall.triangles, result.centres)
     assert np.all(w > 0.5), f"{int(np.sum(w <= 0.5))} centres outside"
     assert rep["n_outside"] == 0 and rep["packing_density"] <= 0.75
+    # the written node set: no two nodes at one place (a meshless stencil or a mesh cannot use both)
+    points = result.cloud()["points"]
+    close = cKDTree(points).query_pairs(1e-6 * float(np.linalg.norm(np.ptp(points, axis=0))))
+    assert not close, f"{len(close)} pairs of coincident nodes"
     if rep["converged"]:
         assert 0.40 < rep["packing_density"] < 0.66

@@ -250,3 +250,35 @@ def test_surface_relaxation_spreads_the_closest_pairs(geometries, monkeypatch):
     assert np.array_equal(container.wall.surface[which[face]], nodes.surface_tag[face])
     monkeypatch.setattr(node_export, "_REPAIR_ITERATIONS", 0)
     assert relaxed()[1] < 0.93 * d
+
+
+def test_coincident_wall_nodes_merge_into_one(geometries):
+    """Two nodes at one place (a feature edge's free end stops every node pushed past it) become
+    one: its triangles re-indexed, a triangle left with a repeated node dropped, and a fin (one
+    triangle twice, facing both ways) dropped with its apex, so the surface stays closed."""
+    from dataclasses import replace
+
+    walls = packmesh.pack(geometries / "cube.geo", n=200, seed=0, boundary_nodes="wall").boundary
+    tri = walls.triangles
+    # node b joins a: a and b share an edge, so the two triangles on it lose that edge
+    a, b = tri[0, 0], tri[0, 1]
+    points = walls.points.copy()
+    points[b] = points[a]
+    merged, count = node_export._merge_coincident(replace(walls, points=points), 0.1)
+    assert count == 1 and len(merged) == len(walls) - 1
+    assert len(merged.triangles) == len(tri) - 2 and tetra.unshared_edges(merged.triangles) == 0
+    assert len(cKDTree(merged.points).query_pairs(1e-12)) == 0
+    # with a fin as well (a triangle glued to its mirror image, on an edge p-q away from a and b,
+    # its apex c on nothing else): the fin and c go
+    p, q = next(t[:2] for t in tri if not ({a, b} & set(t.tolist())))
+    c = len(walls)
+    apex = 0.5 * (walls.points[p] + walls.points[q]) + 0.3 * walls.normal[p]
+    extra = replace(walls, points=np.concatenate([points, [apex]]), radius=np.append(walls.radius, walls.radius[p]),
+                    normal=np.concatenate([walls.normal, walls.normal[[p]]]),
+                    surface_tag=np.append(walls.surface_tag, walls.surface_tag[p]),
+                    physical_tag=np.append(walls.physical_tag, walls.physical_tag[p]),
+                    triangles=np.concatenate([tri, [[p, q, c], [q, p, c]]]),
+                    triangle_surface=np.append(walls.triangle_surface, walls.triangle_surface[:2]))
+    merged, count = node_export._merge_coincident(extra, 0.1)
+    assert count == 2 and len(merged) == len(walls) - 1
+    assert len(merged.triangles) == len(tri) - 2 and tetra.unshared_edges(merged.triangles) == 0

@@ -1,6 +1,7 @@
 """Delaunay flips of a surface triangulation on the wall: what they mend, what they never do."""
 
 import numpy as np
+import pytest
 
 import packmesh
 from packmesh import tetra
@@ -43,14 +44,15 @@ def _opposite_angles(points, tri):
     return np.array(sums)
 
 
-def test_flips_restore_a_scrambled_cube_surface(geometries):
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_flips_restore_a_scrambled_cube_surface(geometries, seed):
     """The cube's surface mesh with a quarter of its face edges flipped off Delaunay: the flips
     make every edge within a face Delaunay again, never cut across an edge of the cube (every
     triangle stays on one face), and keep the surface closed and its volume."""
     packing = packmesh.pack(geometries / "cube.geo", n=200, seed=0)
     arrays = packing.container_arrays()
     points, tri = packing.cloud()["points"], arrays["boundary_triangles"].astype(np.int64)
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     scrambled = tri.copy()
     half = scrambled[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     owner = np.repeat(np.arange(len(scrambled)), 3)
