@@ -8,16 +8,18 @@ boundary nodes are made for the interior spacing instead:
 - ``interior`` (default): gmsh's own Frontal-Delaunay surface mesh of the container at the
   interior spacing (the reparametrised surface for an STL / ``.msh`` wall, the surface sampler
   where that fails), relaxed on the wall (corners fixed, feature-edge nodes along their edges,
-  face nodes over the faces); then the internal nodes within ``_BAND`` spacings of the wall are
-  relaxed against them (boundary nodes fixed, a soft repulsion at the interior spacing, every
-  node kept inside), an empty ball wider than ``POCKET`` spacings gets a node (and the nodes
-  around it the same relaxation), every internal node is relaxed into the packing's voids
-  (:mod:`packmesh.node_relax`: optimal-Delaunay steps, then a repulsion just under the
-  spacing), the widest voids are narrowed (their nodes pulled toward the voids' centres, the
-  repulsion after each round; undone where the surface carve would not close on the result),
-  and internal nodes still closer than ``MIN_GAP`` spacings to a boundary node are removed.
-  The surface triangles are those of the node set's Delaunay
-  tetrahedralisation carved to the container, the conforming surface ``packmesh tetra`` needs.
+  face nodes over the faces; nodes left at one place merged); then the internal nodes within
+  ``_BAND`` spacings of the wall are relaxed against them (boundary nodes fixed, a soft
+  repulsion at the interior spacing, every node kept inside), an empty ball wider than
+  ``POCKET`` spacings gets a node (and the nodes around it the same relaxation), every internal
+  node is relaxed into the packing's voids (:mod:`packmesh.node_relax`: optimal-Delaunay steps,
+  then a repulsion just under the spacing), the widest voids are narrowed (their nodes pulled
+  toward the voids' centres, the repulsion after each round; undone where the surface carve
+  would not close on the result), and internal nodes still closer than ``MIN_GAP`` spacings to a
+  boundary node are removed. The surface triangles are those of the node set's Delaunay
+  tetrahedralisation carved to the container (:mod:`packmesh.carve`), the conforming surface
+  ``packmesh tetra`` needs; where that carve does not close, gmsh's triangles mended by Delaunay
+  flips on the wall (:mod:`packmesh.surface_flips`).
 - ``wall``: the boundary spheres themselves, at the packing's overlap (the paper's node set).
 - ``thinned``: the boundary spheres thinned to the interior spacing
   (:func:`packmesh.boundary_nodes.thin_boundary`), corners and feature edges kept.
@@ -33,7 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import boundary as boundary_mod
-from . import node_relax, tetra
+from . import carve, node_relax
 from .boundary import BoundarySpheres
 from .boundary_nodes import feature_class, feature_edges, independent_set, surface_samples, thin_boundary
 from .errors import GeometryError, InputError
@@ -310,13 +312,13 @@ def _finished(inner: np.ndarray, radius: np.ndarray, nodes: BoundarySpheres, con
 def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.ndarray | None = None) -> NodeSet:
     """``nodes`` with the surface triangles of their Delaunay tetrahedralisation (of the nodes
     displaced by ``shift`` (N, 3), :func:`packmesh.node_relax.displacement`) carved to the
-    container (:func:`packmesh.tetra.carved_surface`), each tagged with the surface of the wall
+    container (:func:`packmesh.carve.carved_surface`), each tagged with the surface of the wall
     point nearest its centroid. The relaxation moves the boundary nodes off the shape gmsh's
     triangles were made for (their smallest angle drops from about 39 to 25 degrees on the
     bracket, 26 to 12 on its STL); where the carve does not close, gmsh's triangles stay, mended
     by Delaunay flips on the wall (:func:`packmesh.surface_flips.delaunay_flips`)."""
     try:
-        faces = tetra.carved_surface(nodes.points, nodes.kind, container, str(container.source), shift)
+        faces = carve.carved_surface(nodes.points, nodes.kind, container, str(container.source), shift)
         tags = _check_on_wall(nodes, faces, container, d)
     except GeometryError as exc:
         if len(nodes.triangles) == 0:

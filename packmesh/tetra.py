@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import _lazy, export, geometry, gmsh_adapter, node_relax
+from . import _lazy, export, geometry, gmsh_adapter
+from .carve import carved_surface, unshared_edges
 from .errors import GeometryError, GmshTimeoutError, InputError
 from .tet_quality import (
     REPAIR_ANGLE,
@@ -40,14 +41,9 @@ _DUPLICATE_TOL = 1e-9
 # singular for finite elements (co-planar or co-spherical nodes can give such a tetrahedron).
 _FLAT_VOLUME = 1e-10
 _NEEDS_TRIANGLES = "tetra needs the surface triangulation of the boundary nodes"
-# Caps (boundary slivers) exposed by peeling are peeled in turn, at most this many times.
-_PEEL_PASSES = 3
 # A tetrahedron whose centroid lies outside the container by more than this fraction of its
 # longest edge e cuts across the wall: a chord of a wall curved at radius e lies e / 8 off it.
 _OUTSIDE_TOLERANCE = 0.125
-# A Delaunay tetrahedron of a carved node set whose volume is below this fraction of the mean
-# is a flat sliver on a planar wall (four co-planar boundary nodes), not part of the volume.
-_CARVE_FLAT = 1e-6
 
 
 @dataclass(frozen=True)
@@ -167,72 +163,6 @@ def _source_arrays(source) -> tuple[str, dict[str, np.ndarray]]:
     arrays = source.cloud()
     arrays.update(source.container_arrays())
     return str(source.container.source), arrays
-
-
-def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
-                   shift: np.ndarray | None = None) -> np.ndarray:
-    """A closed outward surface triangulation (T, 3) on exactly the boundary nodes of (N, 3)
-    ``points`` (``kind`` 1).
-
-    For node sets that come without one (a thinned or sampled wall): the Delaunay tetrahedra of
-    all nodes whose centroid lies inside ``container`` and that are not flat; their boundary
-    faces are the triangulation. Raises GeometryError unless those faces join boundary nodes
-    only, use every one and close up, i.e. unless the boundary nodes sample the wall finely
-    enough for the interior nodes that lie next to it. ``shift`` (N, 3): a tiny displacement of
-    the nodes for the triangulation only (qhull is faster off coplanar groups).
-    """
-    tets = orient_positive(points, node_relax.delaunay(points, shift, where).astype(np.int64))
-    vol = tet_volumes(points, tets)
-    centroid = points[tets].mean(axis=1)
-    tets = _peel_caps(points, kind, tets[(vol > _CARVE_FLAT * vol.mean()) & container.contains(centroid)])
-    faces = boundary_faces(tets)
-    bad = int(np.count_nonzero(np.any(kind[faces] != 1, axis=1)))
-    missing = int(np.count_nonzero(kind == 1) - len(np.unique(faces[np.all(kind[faces] == 1, axis=1)])))
-    if bad or missing:
-        raise GeometryError(f"{where}: the boundary nodes do not close the node set ({bad} boundary faces of the "
-                            f"Delaunay mesh carved to the container touch an interior node, {missing} boundary "
-                            "nodes lie on none); the wall is sampled too coarsely for its interior nodes")
-    unshared = unshared_edges(faces)
-    if unshared:
-        # carved parts that touch along an edge: gmsh cannot mesh inside such a surface
-        raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not a "
-                            f"manifold surface ({unshared} edges not shared by exactly two)")
-    return faces
-
-
-def _exposed_faces(tets: np.ndarray) -> np.ndarray:
-    """(M,) how many faces of each of the (M, 4) ``tets`` belong to no other of them."""
-    faces = np.sort(tets[:, [0, 1, 2, 0, 1, 3, 0, 2, 3, 1, 2, 3]].reshape(-1, 3), axis=1).astype(np.int64)
-    n = int(faces.max()) + 1 if len(faces) else 1
-    _, inverse, counts = np.unique((faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2], return_inverse=True,
-                                   return_counts=True)
-    return (counts[inverse] == 1).reshape(-1, 4).sum(axis=1)
-
-
-def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """The (M, 4) carved ``tets`` without their caps: tetrahedra of four boundary nodes with two
-    faces on the boundary and a dihedral angle below REPAIR_ANGLE. Four wall nodes of a curved
-    wall that are nearly co-planar make such a sliver, which the boundary keeps (boundary faces
-    are never flipped); without it the boundary is its other two faces, on the same four wall
-    nodes (a 2-2 flip of the surface)."""
-    for _ in range(_PEEL_PASSES):
-        cand = np.flatnonzero(np.all(kind[tets] == 1, axis=1))
-        if len(cand) == 0:
-            break
-        cand = cand[dihedral_angles(points, tets[cand]).min(axis=1) < REPAIR_ANGLE]
-        cand = cand[_exposed_faces(tets)[cand] == 2]
-        if len(cand) == 0:
-            break
-        tets = np.delete(tets, cand, axis=0)
-    return tets
-
-
-def unshared_edges(triangles: np.ndarray) -> int:
-    """How many edges of the (T, 3) ``triangles`` are not shared by exactly two of them (0 for a
-    closed manifold surface)."""
-    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
-    return int(np.count_nonzero(counts != 2))
 
 
 def _carved(source, arrays: dict, points: np.ndarray, kind: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:

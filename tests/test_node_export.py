@@ -8,7 +8,7 @@ from conftest import inside_bracket, inside_cube
 from scipy.spatial import cKDTree
 
 import packmesh
-from packmesh import node_export, tetra, wall_projection
+from packmesh import carve, node_export, tetra, wall_projection
 from packmesh.boundary_nodes import feature_class
 from packmesh.errors import InputError
 from packmesh.metrics import node_quality
@@ -266,7 +266,7 @@ def test_coincident_wall_nodes_merge_into_one(geometries):
     points[b] = points[a]
     merged, count = node_export._merge_coincident(replace(walls, points=points), 0.1)
     assert count == 1 and len(merged) == len(walls) - 1
-    assert len(merged.triangles) == len(tri) - 2 and tetra.unshared_edges(merged.triangles) == 0
+    assert len(merged.triangles) == len(tri) - 2 and carve.unshared_edges(merged.triangles) == 0
     assert len(cKDTree(merged.points).query_pairs(1e-12)) == 0
     # with a fin as well (a triangle glued to its mirror image, on an edge p-q away from a and b,
     # its apex c on nothing else): the fin and c go
@@ -281,4 +281,4 @@ def test_coincident_wall_nodes_merge_into_one(geometries):
                     triangle_surface=np.append(walls.triangle_surface, walls.triangle_surface[:2]))
     merged, count = node_export._merge_coincident(extra, 0.1)
     assert count == 2 and len(merged) == len(walls) - 1
-    assert len(merged.triangles) == len(tri) - 2 and tetra.unshared_edges(merged.triangles) == 0
+    assert len(merged.triangles) == len(tri) - 2 and carve.unshared_edges(merged.triangles) == 0

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import packmesh
-from packmesh import tetra
+from packmesh import carve
 from packmesh.geometry import Wall
 from packmesh.surface_flips import _angle, delaunay_flips
 
@@ -80,7 +80,7 @@ def test_flips_restore_a_scrambled_cube_surface(geometries, seed):
         for side in (0.0, 1.0):
             one_face |= np.all(np.abs(corners[:, :, ax] - side) < 1e-12, axis=1)
     assert one_face.all()
-    assert tetra.unshared_edges(mended) == 0
+    assert carve.unshared_edges(mended) == 0
     six = np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2]))
     assert abs(six.sum() / 6.0 - 1.0) < 1e-12
     # every edge within a face is Delaunay (the edges along the cube's edges are not flippable)

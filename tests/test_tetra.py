@@ -11,7 +11,7 @@ import pytest
 from conftest import BRACKET_VOLUME, inside_bracket, inside_cube
 
 import packmesh
-from packmesh import cli, gmsh_adapter, tetra
+from packmesh import carve, cli, gmsh_adapter, tetra
 from packmesh.errors import GeometryError, InputError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -342,15 +342,15 @@ def test_carve_refuses_parts_that_touch_along_an_edge():
     a, b = next((p, q) for p in big for q in big if len(set(tets[p]) & set(tets[q])) == 2)
     chosen = points[tets[[a, b]]].mean(axis=1)
     container = SimpleNamespace(contains=lambda c: np.any(np.linalg.norm(c[:, None] - chosen[None], axis=2) < 1e-12,
-                                                          axis=1))
+                                                          axis=1), wall=None)  # no caps here to peel
     kind = np.zeros(len(points), np.int8)
     kind[np.unique(tets[[a, b]])] = 1
     with pytest.raises(GeometryError, match="not a manifold surface"):
-        tetra.carved_surface(points, kind, container, "two tetrahedra")
+        carve.carved_surface(points, kind, container, "two tetrahedra")
     kind[:] = 0
     kind[tets[a]] = 1  # one of them alone is a closed manifold surface
     chosen = chosen[:1]
-    assert len(tetra.carved_surface(points, kind, container, "one tetrahedron")) == 4
+    assert len(carve.carved_surface(points, kind, container, "one tetrahedron")) == 4
 
 
 def _box(lo, hi, inward=False):
@@ -404,3 +404,62 @@ def test_tetrahedra_across_the_wall_are_refused(cube):
     with pytest.raises(GeometryError, match="cut across the wall"):
         packmesh.mesh_packing(cloud)
     assert cube[1].report["n_outside"] == 0 and cube[1].report["max_outside_per_edge"] == 0.0
+
+
+def _fibonacci_sphere(count: int, radius: float = 1.0) -> np.ndarray:
+    k = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * k / count
+    phi = np.pi * (1.0 + 5**0.5) * k
+    s = np.sqrt(1.0 - z * z)
+    return radius * np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
+
+
+def _caps(points, kind, tets):
+    exposed = carve._exposed_faces(tets).sum(axis=1) == 2
+    flat = tetra.dihedral_angles(points, tets).min(axis=1) < tetra.REPAIR_ANGLE
+    return np.flatnonzero(np.all(kind[tets] == 1, axis=1) & exposed & flat)
+
+
+def test_caps_of_a_curved_wall_are_peeled():
+    """Wall nodes of a sphere (up to a thousandth inside it, as on a faceted wall) with interior
+    nodes away from them: the Delaunay tetrahedra keep flat slivers of four wall nodes at the
+    boundary; peeling leaves none, a closed surface on every wall node and the volume within the
+    chords' sagitta."""
+    from types import SimpleNamespace
+
+    from scipy.spatial import ConvexHull, Delaunay
+
+    fine = _fibonacci_sphere(4000)
+    hull = ConvexHull(fine).simplices
+    normal = np.cross(fine[hull[:, 1]] - fine[hull[:, 0]], fine[hull[:, 2]] - fine[hull[:, 0]])
+    hull = np.where((np.einsum("ij,ij->i", normal, fine[hull[:, 0]]) < 0)[:, None], hull[:, ::-1], hull)
+    wall = tetra.geometry.Wall(fine, hull, np.zeros(len(hull), np.int32))
+    rng = np.random.default_rng(0)
+    inner = rng.uniform(-1.0, 1.0, (6000, 3))
+    inner = inner[np.linalg.norm(inner, axis=1) < 0.75][:800]
+    nb = 600
+    points = np.concatenate([_fibonacci_sphere(nb) * (1.0 - 1e-3 * rng.random((nb, 1))), inner])
+    kind = np.r_[np.ones(nb, np.int8), np.zeros(len(inner), np.int8)]
+    tets = tetra.orient_positive(points, Delaunay(points).simplices.astype(np.int64))
+    assert len(_caps(points, kind, tets)) > 10
+    peeled = carve._peel_caps(points, kind, tets, wall)
+    assert len(_caps(points, kind, peeled)) == 0
+    faces = tetra.boundary_faces(peeled)
+    assert carve.unshared_edges(faces) == 0 and np.all(kind[faces] == 1)
+    assert np.array_equal(np.unique(faces), np.arange(nb))
+    volume = tetra.tet_volumes(points, peeled).sum()
+    assert 0.97 * 4.0 / 3.0 * np.pi < volume <= 4.0 / 3.0 * np.pi
+    container = SimpleNamespace(contains=lambda c: np.linalg.norm(c, axis=1) < 1.0, wall=wall)
+    assert len(carve.carved_surface(points, kind, container, "sphere")) == len(faces)
+
+
+def test_a_thin_tetrahedron_across_a_feature_edge_is_not_peeled():
+    """Two nodes on a cube's edge and one close to it on each face: a sliver (6.6 deg) with two
+    boundary faces, but its other two faces cut across the edge, so it stays."""
+    corners, tri = _box([0, 0, 0], [1, 1, 1])
+    wall = tetra.geometry.Wall(corners, tri, np.zeros(len(tri), np.int32))
+    points = np.array([[0.2, 0, 0], [0.8, 0, 0], [0.25, 0.04, 0], [0.75, 0, 0.04], [0.5, 0.3, 0.3]])
+    kind = np.array([1, 1, 1, 1, 0], np.int8)
+    tets = tetra.orient_positive(points, np.array([[0, 1, 2, 3], [0, 2, 3, 4], [1, 2, 3, 4]]))
+    assert len(_caps(points, kind, tets)) == 1  # a cap by shape and count of boundary faces
+    assert len(carve._peel_caps(points, kind, tets, wall)) == 3
