@@ -165,33 +165,32 @@ def _tetra_summary(report: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _write_tetra(source, output: str, report_path: str | None, gmsh_timeout: float | None) -> None:
-    mesh = tetra.mesh_packing(source, gmsh_timeout=gmsh_timeout)
+def _tet_mesh(source, periodic: bool, gmsh_timeout: float | None):
+    """The tetrahedral mesh of a packing (a path or a result): periodic or on the container."""
+    if periodic:
+        from . import periodic_mesh
+
+        return periodic_mesh.mesh_periodic(source)
+    return tetra.mesh_packing(source, gmsh_timeout=gmsh_timeout)
+
+
+def _write_tet_mesh(mesh, output: str, report_path: str | None, periodic: bool) -> None:
     mesh.write(output)
     if report_path:
         export.write_json(report_path, mesh.report)
-    print(_tetra_summary(mesh.report))
+    print(periodic_cli.tetra_summary(mesh.report) if periodic else _tetra_summary(mesh.report))
 
 
 def _cmd_tetra(args: argparse.Namespace) -> int:
     _check_outputs([(args.output, "mesh", export.suffixes("mesh")), (args.report, "report", (".json",))],
                    [args.packing])
-    if "periodic_box" in export.read_packing(args.packing):
-        _write_periodic_tetra(args.packing, args.output, args.report)
-    else:
-        _write_tetra(args.packing, args.output, args.report, args.gmsh_timeout)
+    periodic = "periodic_box" in export.read_packing(args.packing)
+    if periodic:
+        from . import periodic_mesh
+
+        periodic_mesh.check_mesh_path(args.output)
+    _write_tet_mesh(_tet_mesh(args.packing, periodic, args.gmsh_timeout), args.output, args.report, periodic)
     return 0
-
-
-def _write_periodic_tetra(source, output: str, report_path: str | None) -> None:
-    from . import periodic_mesh
-
-    periodic_mesh.check_mesh_path(output)
-    mesh = periodic_mesh.mesh_periodic(source)
-    mesh.write(output)
-    if report_path:
-        export.write_json(report_path, mesh.report)
-    print(periodic_cli.tetra_summary(mesh.report))
 
 
 def _size_rows(report: dict) -> list[tuple[str, str]]:
@@ -294,15 +293,23 @@ def _cmd_pack(args: argparse.Namespace) -> int:
         print(f"packmesh: error: {unconverged}; nothing written (--keep-unconverged writes it anyway)",
               file=sys.stderr)
         return EXIT_NOT_CONVERGED
+    # the mesh is made before anything is written: one that fails leaves no output behind
+    mesh = None
+    if args.tet:
+        try:
+            mesh = _tet_mesh(result, periodic, args.gmsh_timeout)
+        except PackmeshError as exc:
+            print(summary)
+            print(f"packmesh: error: --tet {args.tet}: {exc}; nothing written (without --tet the packing is written, "
+                  "and packmesh tetra meshes it)", file=sys.stderr)
+            return 1
     if args.output:
         result.write(args.output)
     if args.report:
         export.write_json(args.report, rep)
     print(summary)
-    if args.tet and periodic:
-        _write_periodic_tetra(result, args.tet, None)
-    elif args.tet:
-        _write_tetra(result, args.tet, None, args.gmsh_timeout)
+    if mesh is not None:
+        _write_tet_mesh(mesh, args.tet, None, periodic)
     if not rep["converged"]:
         print(f"packmesh: warning: {unconverged}; written as asked, with converged: false in the report",
               file=sys.stderr)

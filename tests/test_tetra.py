@@ -297,6 +297,22 @@ def test_cli_pack_tet(geometries, tmp_path):
     assert len(back.cells_dict["tetra"]) > 0
 
 
+def test_cli_pack_tet_that_fails_writes_nothing(geometries, tmp_path, monkeypatch, capsys):
+    """--tet whose mesh cannot be made: a one-line error naming the mesh, exit 1, and neither
+    the packing, its report nor the mesh on disk."""
+    def refuse(*args, **kwargs):
+        raise GeometryError("packing: no tetrahedral mesh on exactly the packing's nodes (test)")
+
+    monkeypatch.setattr(tetra, "mesh_packing", refuse)
+    out = tmp_path / "cube.npz"
+    args = ["pack", str(geometries / "cube.geo"), "-n", "40", "--quiet", "-o", str(out), "--report",
+            str(tmp_path / "r.json"), "--tet", str(tmp_path / "cube.msh")]
+    assert cli.main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cube.msh" in err[0] and "nothing written" in err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_fem_vs_gmsh_example(fem_vs_gmsh):
     rows = fem_vs_gmsh["main"](["--geometry", "cube", "--n", "100", "300"])
     ours = [r for r in rows if r["mesher"] == "packmesh"]
