@@ -67,9 +67,12 @@ def _exposed_faces(tets: np.ndarray) -> np.ndarray:
     other of them."""
     faces = np.sort(tets[:, _TET_FACES].reshape(-1, 3), axis=1).astype(np.int64)
     n = int(faces.max()) + 1 if len(faces) else 1
-    _, inverse, counts = np.unique((faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2], return_inverse=True,
-                                   return_counts=True)
-    return (counts[inverse] == 1).reshape(-1, 4)
+    if n < 2**21:  # one int64 per face (three indices below 2^21 fit in 63 bits)
+        _, inverse, counts = np.unique((faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2], return_inverse=True,
+                                       return_counts=True)
+    else:
+        _, inverse, counts = np.unique(faces, axis=0, return_inverse=True, return_counts=True)
+    return (counts[inverse.reshape(-1)] == 1).reshape(-1, 4)
 
 
 def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray, wall: geometry.Wall) -> np.ndarray:

@@ -18,7 +18,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, metrics, node_export, periodic_cli, pipeline, smooth_cli, tetra, worker
+from . import __version__, export, geometry, metrics, node_export, periodic_cli, pipeline, smooth_cli, tetra_cli, worker
 from .cli_args import box_type as _box_type
 from .cli_args import positive_float as _positive_float
 from .cli_args import positive_int as _positive_int
@@ -148,37 +148,11 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _tetra_summary(report: dict) -> str:
-    rows = [
-        ("nodes (internal / boundary)", f"{report['n_internal']} / {report['n_boundary']}"),
-        ("tetrahedra / boundary faces", f"{report['n_tetrahedra']} / {report['n_boundary_faces']}"),
-        ("volume (error)", f"{report['volume']:.6g} ({100 * report['volume_error']:+.3f} %)"),
-        ("min / mean dihedral", f"{report['min_dihedral']:.2f} / {report['mean_dihedral']:.2f} deg"),
-        ("min dihedral before repair", f"{report['before_optimisation']['min_dihedral']:.2f} deg"),
-        ("tetrahedra below 5 / 10 deg", f"{report['n_below_5deg']} / {report['n_below_10deg']}"),
-        ("radius ratio q1 / median / q3", " / ".join(f"{q:.3f}" for q in report["radius_ratio_quartiles"])),
-        ("centroids outside (most / edge)", f"{report['n_outside']} ({report['max_outside_per_edge']:.3f})"),
-        ("gmsh algorithm / flips", f"{report['algorithm']} / {report['flips']}"),
-        ("seconds", f"{report['seconds']:.2f}"),
-    ]
-    width = max(len(k) for k, _ in rows)
-    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
-
-
-def _tet_mesh(source, periodic: bool, gmsh_timeout: float | None):
-    """The tetrahedral mesh of a packing (a path or a result): periodic or on the container."""
-    if periodic:
-        from . import periodic_mesh
-
-        return periodic_mesh.mesh_periodic(source)
-    return tetra.mesh_packing(source, gmsh_timeout=gmsh_timeout)
-
-
 def _write_tet_mesh(mesh, output: str, report_path: str | None, periodic: bool) -> None:
     mesh.write(output)
     if report_path:
         export.write_json(report_path, mesh.report)
-    print(periodic_cli.tetra_summary(mesh.report) if periodic else _tetra_summary(mesh.report))
+    print(periodic_cli.tetra_summary(mesh.report) if periodic else tetra_cli.summary(mesh.report))
 
 
 def _cmd_tetra(args: argparse.Namespace) -> int:
@@ -189,7 +163,7 @@ def _cmd_tetra(args: argparse.Namespace) -> int:
         from . import periodic_mesh
 
         periodic_mesh.check_mesh_path(args.output)
-    _write_tet_mesh(_tet_mesh(args.packing, periodic, args.gmsh_timeout), args.output, args.report, periodic)
+    _write_tet_mesh(tetra_cli.make_mesh(args.packing, periodic, args.gmsh_timeout), args.output, args.report, periodic)
     return 0
 
 
@@ -297,7 +271,7 @@ def _cmd_pack(args: argparse.Namespace) -> int:
     mesh = None
     if args.tet:
         try:
-            mesh = _tet_mesh(result, periodic, args.gmsh_timeout)
+            mesh = tetra_cli.make_mesh(result, periodic, args.gmsh_timeout)
         except PackmeshError as exc:
             print(summary)
             print(f"packmesh: error: --tet {args.tet}: {exc}; nothing written (without --tet the packing is written, "

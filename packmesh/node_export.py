@@ -112,9 +112,10 @@ _FEATURE_TOLERANCE = 0.1
 # A surface triangle's centroid lies within this fraction of the spacing of the wall, but for
 # a chord across a feature (see _off_wall).
 _NEAR_WALL = 0.25
-# The report's ``triangles`` of a node set whose surface triangles are its carved Delaunay faces.
 # Boundary nodes closer than this many spacings after their relaxation are one node.
 _COINCIDENT = 0.1
+# The report's ``triangles`` of a node set whose surface triangles are its carved Delaunay faces,
+# and (followed by the flips and the reason) of one whose carve did not close.
 CARVED = "Delaunay, carved to the container"
 GMSH_FLIPPED = "gmsh's surface mesh, Delaunay-flipped on the wall"
 
@@ -195,7 +196,8 @@ def combine(centres: np.ndarray, radius: np.ndarray, walls: BoundarySpheres, inf
 def _merge_coincident(nodes: BoundarySpheres, d: float) -> tuple[BoundarySpheres, int]:
     """``nodes`` with each group of nodes closer than ``_COINCIDENT`` d merged into its first,
     their triangles re-indexed (those left with a repeated node dropped, and both of a pair
-    left on the same three nodes, with a node no triangle keeps), and how many nodes went.
+    left on the same three nodes, with a node no triangle keeps then: a fin's apex), and how
+    many nodes went (merged or apex). Nodes each within that of the next merge as one chain.
     Nodes pushed past the free end of a feature edge (engraved text's) all stop at that end,
     where their repulsion has no direction left to separate them."""
     pairs = cKDTree(nodes.points).query_pairs(_COINCIDENT * d, output_type="ndarray")

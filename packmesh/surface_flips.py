@@ -22,6 +22,9 @@ from .wall_projection import wall_projector
 _OFF_WALL = 0.02
 # The flips stop after this many rounds (each flips a set of edges that share no triangle).
 _ROUNDS = 100
+# Two new triangles may bend against each other by up to this angle (degrees), or by as much as
+# the old pair did where that is more: a curved wall bends a little at every edge, a crease a lot.
+_BEND = 20.0
 
 
 def _angle(apex: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -64,22 +67,26 @@ def _candidates(points: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, ...]:
     return tuple(x[keep][rank] for x in (owner[e], owner[t], a, b, c, d, excess))
 
 
-def _faces_agree(points: np.ndarray, t1: np.ndarray, t2: np.ndarray, a, b, c, d) -> np.ndarray:
-    """(k,) whether the new triangles (a, d, c) and (d, b, c) face the way the old pair (a, b, c),
-    (b, a, d) does, and bend no more than the old pair where that pair is not flat."""
+def _unit(v: np.ndarray) -> np.ndarray:
+    """(k, 3) the rows of ``v`` (k, 3) scaled to unit length; zero rows stay zero."""
+    return v / np.maximum(np.linalg.norm(v, axis=1), 1e-300)[:, None]
+
+
+def _faces_agree(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(k,) whether the new triangles (a, d, c) and (d, b, c) on the (N, 3) ``points`` (each of
+    a, b, c, d (k,) node indices) face the way the old pair (a, b, c), (b, a, d) does, and bend
+    against each other by at most ``_BEND`` degrees or as much as the old pair did. A degenerate
+    old triangle (three nodes on a line) has no bend: any new bend that faces the right way is
+    better."""
     p = points
-    old = np.cross(p[b] - p[a], p[c] - p[a]) + np.cross(p[a] - p[b], p[d] - p[b])
-    n1 = np.cross(p[d] - p[a], p[c] - p[a])
-    n2 = np.cross(p[b] - p[d], p[c] - p[d])
-
-    def unit(v):
-        return v / np.maximum(np.linalg.norm(v, axis=1), 1e-300)[:, None]
-
-    o1, o2 = unit(np.cross(p[b] - p[a], p[c] - p[a])), unit(np.cross(p[a] - p[b], p[d] - p[b]))
-    bend_old = np.where(np.linalg.norm(o1, axis=1) > 0.5, np.einsum("ij,ij->i", o1, o2), -1.0)
-    bend_new = np.einsum("ij,ij->i", unit(n1), unit(n2))
+    o1, o2 = np.cross(p[b] - p[a], p[c] - p[a]), np.cross(p[a] - p[b], p[d] - p[b])
+    n1, n2 = np.cross(p[d] - p[a], p[c] - p[a]), np.cross(p[b] - p[d], p[c] - p[d])
+    old = o1 + o2
+    proper = (np.linalg.norm(o1, axis=1) > 0) & (np.linalg.norm(o2, axis=1) > 0)
+    bend_old = np.where(proper, np.einsum("ij,ij->i", _unit(o1), _unit(o2)), -1.0)
+    bend_new = np.einsum("ij,ij->i", _unit(n1), _unit(n2))
     facing = (np.einsum("ij,ij->i", n1, old) > 0) & (np.einsum("ij,ij->i", n2, old) > 0)
-    return facing & (bend_new >= np.minimum(bend_old, np.cos(np.radians(20.0))))
+    return facing & (bend_new >= np.minimum(bend_old, np.cos(np.radians(_BEND))))
 
 
 def delaunay_flips(points: np.ndarray, triangles: np.ndarray, wall: Wall, spacing: float) -> tuple[np.ndarray, int]:
@@ -87,17 +94,18 @@ def delaunay_flips(points: np.ndarray, triangles: np.ndarray, wall: Wall, spacin
     apart, with Lawson's flips applied until every edge is Delaunay or cannot be flipped; and
     the number of flips. Only flips whose new edge keeps to the wall and whose new triangles
     face outward are made, so no node moves and the surface stays closed and oriented."""
-    tri = np.asarray(triangles, dtype=np.int64).copy()
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3).copy()
     flips = 0
-    for _ in range(_ROUNDS):
+    for _ in range(_ROUNDS if len(tri) else 0):
         t1, t2, a, b, c, d, _ = _candidates(points, tri)
         if len(t1) == 0:
             break
-        ok = _faces_agree(points, t1, t2, a, b, c, d)
+        ok = _faces_agree(points, a, b, c, d)
         new_mid, old_mid = 0.5 * (points[c] + points[d]), 0.5 * (points[a] + points[b])
         reach = 2.0 * spacing
-        ok &= _off_wall(new_mid, wall, reach) <= _off_wall(old_mid, wall, reach) + _OFF_WALL * np.linalg.norm(
-            points[c] - points[d], axis=1)
+        new_off = _off_wall(new_mid, wall, reach)  # inf where no wall triangle is that near: no flip
+        ok &= np.isfinite(new_off) & (new_off <= _off_wall(old_mid, wall, reach) + _OFF_WALL * np.linalg.norm(
+            points[c] - points[d], axis=1))
         used = np.zeros(len(tri), bool)
         made: set[tuple[int, int]] = set()
         chosen = []

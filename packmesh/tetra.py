@@ -42,7 +42,7 @@ _DUPLICATE_TOL = 1e-9
 _FLAT_VOLUME = 1e-10
 _NEEDS_TRIANGLES = "tetra needs the surface triangulation of the boundary nodes"
 # A tetrahedron whose centroid lies outside the container by more than this fraction of its
-# longest edge e cuts across the wall: a chord of a wall curved at radius e lies e / 8 off it.
+# longest edge e cuts across the wall: a chord e of a wall curved at radius e lies 0.13 e off it.
 _OUTSIDE_TOLERANCE = 0.125
 
 
@@ -205,7 +205,7 @@ def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> t
     with the cavities (shells of negative volume) that it encloses most tightly; a node belongs to
     the innermost outer shell around it. gmsh meshes each body as a volume of its own: one volume
     bounded by shells that lie apart has no single surface loop. GeometryError for an interior
-    node outside every outer shell."""
+    node outside every outer shell or inside a cavity, and for a cavity in no outer shell."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -217,24 +217,25 @@ def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> t
     _, shell = np.unique(vertex_shell[triangles[:, 0]], return_inverse=True)
     volume = shell_volumes(points, triangles, shell)
     outer = np.flatnonzero(volume > 0.0)
-    if len(outer) <= 1:
+    if len(volume) == 1:
         return np.zeros(len(triangles), np.int64), np.zeros(len(interior), np.int64)
     by_shell = np.argsort(shell, kind="stable")
     first_vertex = triangles[by_shell[np.searchsorted(shell[by_shell], np.arange(len(volume)))], 0]
     queries = np.concatenate([points[interior], points[first_vertex]])
     owner = np.full(len(queries), -1, dtype=np.int64)
-    for b in outer[np.argsort(-volume[outer])]:  # innermost last, so it wins
+    for b in np.argsort(-np.abs(volume)):  # innermost last, so it wins
         inside = geometry._RayLocator(points, triangles[shell == b], signed=False).winding(queries) % 2 == 1
+        inside[len(interior) + b] = False  # a shell's own vertex is on it, not inside
         owner[inside] = b
     node_owner, shell_owner = owner[: len(interior)], owner[len(interior):]
     shell_owner[outer] = outer
-    if np.any(shell_owner < 0):
-        raise GeometryError(f"a cavity of the boundary triangles ({int(np.count_nonzero(shell_owner < 0))} shells of "
-                            "negative volume) lies inside no outer shell")
-    if np.any(node_owner < 0):
-        k = int(interior[np.argmax(node_owner < 0)])
-        raise GeometryError(f"interior node {k} at {points[k].tolist()} lies outside every shell of the boundary "
-                            "triangles")
+    if np.any(shell_owner < 0) or np.any(volume[shell_owner] < 0.0):
+        raise GeometryError("a cavity of the boundary triangles (a shell of negative volume) lies in no outer shell")
+    bad = (node_owner < 0) | (volume[node_owner] < 0.0)
+    if np.any(bad):
+        k = int(interior[np.argmax(bad)])
+        where = "outside every shell" if node_owner[np.argmax(bad)] < 0 else "in a cavity"
+        raise GeometryError(f"interior node {k} at {points[k].tolist()} lies {where} of the boundary triangles")
     _, body = np.unique(outer, return_inverse=True)
     index = np.full(len(volume), -1, dtype=np.int64)
     index[outer] = body
@@ -252,9 +253,10 @@ def outside_tetrahedra(points: np.ndarray, tets: np.ndarray, wall: geometry.Wall
         return 0, 0.0, 0.0
     c = points[tets[out]]
     edge = np.max(np.linalg.norm(c[:, [0, 0, 0, 1, 1, 2]] - c[:, [1, 2, 3, 2, 3, 3]], axis=2), axis=1)
-    # every corner is a node inside or on the wall, so the wall is within an edge of the centroid
-    foot, _ = wall_projector(wall, centroid[out], float(edge.max()))(centroid[out])
-    distance = np.linalg.norm(foot - centroid[out], axis=1)
+    # a tetrahedron with a corner on or inside the wall has the wall within an edge of its
+    # centroid; one with no wall triangle that near lies wholly outside (an untrusted file)
+    foot, which = wall_projector(wall, centroid[out], float(edge.max()))(centroid[out])
+    distance = np.where(which >= 0, np.linalg.norm(foot - centroid[out], axis=1), np.inf)
     return int(len(out)), float(distance.max()), float(np.max(distance / edge))
 
 
@@ -263,8 +265,9 @@ def _wall(source, arrays: dict, points: np.ndarray, triangles: np.ndarray) -> ge
     elsewhere) the surface of its boundary triangles."""
     if hasattr(source, "container"):
         return source.container.wall
-    if "wall_vertices" in arrays:
-        return geometry.Wall(arrays["wall_vertices"], arrays["wall_triangles"], arrays["wall_surface"])
+    if "wall_vertices" in arrays and "wall_triangles" in arrays:
+        tri = np.asarray(arrays["wall_triangles"])
+        return geometry.Wall(arrays["wall_vertices"], tri, arrays.get("wall_surface", np.zeros(len(tri), np.int32)))
     return geometry.Wall(points, triangles, np.zeros(len(triangles), np.int32))
 
 
@@ -278,7 +281,8 @@ def _volume_group(groups: np.ndarray, names: np.ndarray) -> tuple[int, str]:
 
 
 def _gmsh_mesh(points: np.ndarray, triangles: np.ndarray, tri_surface: np.ndarray, interior: np.ndarray,
-               algorithms: tuple[str, ...], optimize: bool, where: str, timeout: float | None):
+               algorithms: tuple[str, ...], optimize: bool, where: str,
+               timeout: float | None) -> tuple[np.ndarray, object, str, list[str]]:
     """gmsh's mesh on exactly the nodes by the first of ``algorithms`` that makes one, each body
     (:func:`bodies`) a volume: (raw tets (M, 4), the mesh to repair, the algorithm, the failures
     of those tried before it). GeometryError if none does."""
@@ -302,9 +306,10 @@ def _check_inside(points: np.ndarray, tets: np.ndarray, wall: geometry.Wall, whe
     """:func:`outside_tetrahedra`; GeometryError where a tetrahedron cuts across the wall."""
     n_outside, outside, share = outside_tetrahedra(points, tets, wall)
     if share > _OUTSIDE_TOLERANCE:
-        raise GeometryError(f"{where}: {n_outside} tetrahedra cut across the wall (a centroid {outside:.3g} outside "
-                            f"the container, {share:.2f} of its longest edge): the boundary triangles do not "
-                            "follow the container's surface")
+        how = (f"a centroid {outside:.3g} outside the container, {share:.2f} of its longest edge" if np.isfinite(share)
+               else "a centroid farther outside the container than its longest edge")
+        raise GeometryError(f"{where}: {n_outside} tetrahedra cut across the wall ({how}): the boundary triangles do "
+                            "not follow the container's surface")
     return n_outside, outside, share
 
 

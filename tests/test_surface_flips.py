@@ -88,3 +88,19 @@ def test_flips_restore_a_scrambled_cube_surface(geometries, seed):
         for side in (0.0, 1.0):
             face = mended[np.all(np.abs(corners[:, :, ax] - side) < 1e-12, axis=1)]
             assert _opposite_angles(points, face).max() <= np.pi + 1e-9
+
+
+def test_no_flip_cuts_across_a_crease():
+    """Two triangles meeting along a cube's edge, one on each face, with their far corners close
+    to that edge: the edge is far from Delaunay, but its other diagonal cuts across the cube's
+    edge, off the wall, so it stays; an empty surface is returned as it is."""
+    corners = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], float)
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    box = Wall(corners, np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]), np.zeros(12, np.int32))
+    points = np.array([[0.2, 0, 0], [0.8, 0, 0], [0.5, 0.02, 0], [0.5, 0, 0.02]])
+    tri = np.array([[1, 0, 2], [0, 1, 3]])
+    assert _opposite_angles(points, tri).max() > np.pi + 0.5
+    out, flips = delaunay_flips(points, tri, box, 0.5)
+    assert flips == 0 and np.array_equal(out, tri)
+    empty, none = delaunay_flips(points, np.zeros((0, 3), np.int64), box, 0.5)
+    assert none == 0 and empty.shape == (0, 3)

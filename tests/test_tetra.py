@@ -396,6 +396,8 @@ def test_bodies_of_nested_and_separate_shells():
     assert node_body.tolist() == [outer, inner, apart, outer]
     with pytest.raises(GeometryError, match="outside every shell"):
         tetra.bodies(np.concatenate([points, [[3.5, 0.5, 0.5]]]), triangles, np.append(interior, 36))
+    with pytest.raises(GeometryError, match="in a cavity"):
+        tetra.bodies(np.concatenate([points, [[0.7, 0.7, 0.7]]]), triangles, np.append(interior, 36))
 
 
 def test_bodies_apart_are_meshed_each(tmp_path):
@@ -419,7 +421,16 @@ def test_tetrahedra_across_the_wall_are_refused(cube):
     cloud["wall_vertices"] = 0.5 + 0.8 * (cloud["wall_vertices"] - 0.5)
     with pytest.raises(GeometryError, match="cut across the wall"):
         packmesh.mesh_packing(cloud)
+    cloud["wall_vertices"] = tetra._source_arrays(cube[0])[1]["wall_vertices"] + 10.0  # far from every node
+    with pytest.raises(GeometryError, match="cut across the wall"):
+        packmesh.mesh_packing(cloud)
     assert cube[1].report["n_outside"] == 0 and cube[1].report["max_outside_per_edge"] == 0.0
+
+
+def test_a_wall_without_surface_tags_still_checks_the_mesh(cube):
+    cloud = dict(tetra._source_arrays(cube[0])[1])
+    del cloud["wall_surface"]
+    assert packmesh.mesh_packing(cloud).report["n_outside"] == 0
 
 
 def _fibonacci_sphere(count: int, radius: float = 1.0) -> np.ndarray:
