@@ -15,11 +15,11 @@ boundary nodes are made for the interior spacing instead:
   node is relaxed into the packing's voids (:mod:`packmesh.node_relax`: optimal-Delaunay steps,
   then a repulsion just under the spacing), the widest voids are narrowed (their nodes pulled
   toward the voids' centres, the repulsion after each round; undone where the surface carve
-  would not close on the result), and internal nodes still closer than ``MIN_GAP`` spacings to a
-  boundary node are removed. The surface triangles are those of the node set's Delaunay
-  tetrahedralisation carved to the container (:mod:`packmesh.carve`), the conforming surface
-  ``packmesh tetra`` needs; where that carve does not close, gmsh's triangles mended by Delaunay
-  flips on the wall (:mod:`packmesh.surface_flips`).
+  would not close on the result but does on the nodes before), and internal nodes still closer
+  than ``MIN_GAP`` spacings to a boundary node are removed. The surface triangles are those of
+  the node set's Delaunay tetrahedralisation carved to the container (:mod:`packmesh.carve`),
+  the conforming surface ``packmesh tetra`` needs; where that carve does not close, gmsh's
+  triangles mended by Delaunay flips on the wall (:mod:`packmesh.surface_flips`).
 - ``wall``: the boundary spheres themselves, at the packing's overlap (the paper's node set).
 - ``thinned``: the boundary spheres thinned to the interior spacing
   (:func:`packmesh.boundary_nodes.thin_boundary`), corners and feature edges kept.
@@ -37,12 +37,12 @@ from scipy.spatial import cKDTree
 from . import boundary as boundary_mod
 from . import carve, node_relax
 from .boundary import BoundarySpheres
-from .boundary_nodes import feature_class, feature_edges, independent_set, surface_samples, thin_boundary
+from .boundary_nodes import feature_class, independent_set, surface_samples, thin_boundary
 from .errors import GeometryError, InputError
 from .geometry import Container, Wall
 from .metrics.nodes import voronoi_candidates
 from .surface_flips import delaunay_flips
-from .wall_projection import wall_projector
+from .wall_projection import edge_projector, wall_projector
 
 BOUNDARY_NODES = ("interior", "wall", "thinned")
 # No exported interior node is closer than this fraction of the interior spacing to a boundary node.
@@ -294,9 +294,12 @@ def export_nodes(
                                                         f"wider than {_VOID} d"})
         if out.info["triangles"] == CARVED:
             return out
-        # the carve closes on the nodes as the spread left them (a coarse set next to a re-entrant edge can
-        # lose the internal node that kept a chord across the edge out of the Delaunay tetrahedra)
-        relaxation += f" (the void rounds undone: {out.info['triangles']})"
+        # the carve may close on the nodes as the spread left them (a coarse set next to a re-entrant edge
+        # can lose the internal node that kept a chord across the edge out of the Delaunay tetrahedra);
+        # where it does not either, both sets get gmsh's mended triangles, and the narrowed one is better
+        undone = _finished(inner, radius, nodes, container, d, rng, {
+            **info, "interior_relaxation": f"{relaxation} (the void rounds undone: {out.info['triangles']})"})
+        return undone if undone.info["triangles"] == CARVED else out
     return _finished(inner, radius, nodes, container, d, rng, {**info, "interior_relaxation": relaxation})
 
 
@@ -438,32 +441,6 @@ def pockets(inner: np.ndarray, boundary: np.ndarray, d: float, container: Contai
     return cc[sel][keep], tets
 
 
-def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
-    return a + t[:, None] * ab
-
-
-def _edge_projector(wall: Wall):
-    """A function mapping points (k, 3) to the closest point on the wall's feature edges."""
-    edges, _ = feature_edges(wall)
-    a, b = wall.vertices[edges[:, 0]], wall.vertices[edges[:, 1]]
-    mid = cKDTree(0.5 * (a + b))
-    half = 0.5 * float(np.max(np.linalg.norm(b - a, axis=1))) if len(edges) else 0.0
-
-    def project(p: np.ndarray) -> np.ndarray:
-        if len(p) == 0 or len(edges) == 0:
-            return p
-        k = min(8, len(edges))
-        _, idx = mid.query(p, k=k)
-        idx = idx.reshape(len(p), k)
-        cand = np.stack([_closest_on_segments(p, a[idx[:, j]], b[idx[:, j]]) for j in range(k)])
-        dist = np.linalg.norm(cand - p[None], axis=2)
-        return cand[np.argmin(dist, axis=0), np.arange(len(p))]
-
-    return project, half
-
-
 def relax_surface(points: np.ndarray, normal: np.ndarray, surface: np.ndarray, wall: Wall, d: float) -> np.ndarray:
     """The (m, 3) boundary nodes, outward unit normals ``normal`` (m, 3) and surface tags
     ``surface`` (m,) (a face node stays on its surface), relaxed on the wall
@@ -473,7 +450,7 @@ def relax_surface(points: np.ndarray, normal: np.ndarray, surface: np.ndarray, w
     ``_REPAIR_ITERATIONS`` of range ``_REPAIR_RANGE`` d spread the closest pairs."""
     cls = feature_class(points, wall, _FEATURE_TOLERANCE * d)
     f = cls == 2
-    project_edge, _ = _edge_projector(wall)
+    project_edge, _ = edge_projector(wall)
     x = points.copy()
     for reach, steps in ((_SURFACE_RANGE, _SURFACE_ITERATIONS), (_REPAIR_RANGE, _REPAIR_ITERATIONS)):
         # a node moves well under half a spacing in each phase

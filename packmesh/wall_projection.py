@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .boundary_nodes import feature_edges
 from .geometry import Wall
 
 
@@ -49,3 +50,29 @@ def wall_projector(wall: Wall, start: np.ndarray, reach: float, surface: np.ndar
         return node_kernels.project(np.ascontiguousarray(p, dtype=np.float64), first, tri, corners)
 
     return project
+
+
+def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
+    return a + t[:, None] * ab
+
+
+def edge_projector(wall: Wall):
+    """A function mapping points (k, 3) to the closest point on the wall's feature edges."""
+    edges, _ = feature_edges(wall)
+    a, b = wall.vertices[edges[:, 0]], wall.vertices[edges[:, 1]]
+    mid = cKDTree(0.5 * (a + b))
+    half = 0.5 * float(np.max(np.linalg.norm(b - a, axis=1))) if len(edges) else 0.0
+
+    def project(p: np.ndarray) -> np.ndarray:
+        if len(p) == 0 or len(edges) == 0:
+            return p
+        k = min(8, len(edges))
+        _, idx = mid.query(p, k=k)
+        idx = idx.reshape(len(p), k)
+        cand = np.stack([_closest_on_segments(p, a[idx[:, j]], b[idx[:, j]]) for j in range(k)])
+        dist = np.linalg.norm(cand - p[None], axis=2)
+        return cand[np.argmin(dist, axis=0), np.arange(len(p))]
+
+    return project, half

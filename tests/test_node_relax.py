@@ -276,3 +276,23 @@ def test_export_undoes_the_void_rounds_where_their_carve_fails(packing, cube, mo
     plain = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
                                      np.random.default_rng(0))
     assert np.array_equal(out.points, plain.points) and np.array_equal(out.kind, plain.kind)
+
+
+def test_export_keeps_the_void_rounds_where_neither_carve_closes(packing, cube, monkeypatch):
+    """Where the carve closes neither on the void-narrowed nodes nor on the nodes before the
+    rounds, both would get gmsh's mended triangles, so the export keeps the narrowed nodes."""
+    from dataclasses import replace
+
+    real, seen = node_export._retriangulated, []
+
+    def never_closes(nodes, container, d, shift=None):
+        seen.append(nodes.points)
+        return replace(nodes, info={**nodes.info, "triangles": "none (a carved triangle lies off the wall)"})
+
+    monkeypatch.setattr(node_export, "_retriangulated", never_closes)
+    out = node_export.export_nodes(cube, packing.centres, packing.radius, packing.boundary, "interior",
+                                   np.random.default_rng(0))
+    assert len(seen) == 2 and np.array_equal(out.points, seen[0]) and not np.array_equal(seen[0], seen[1])
+    assert "rounds shrinking the voids" in out.info["interior_relaxation"]
+    assert "undone" not in out.info["interior_relaxation"]
+    monkeypatch.setattr(node_export, "_retriangulated", real)
