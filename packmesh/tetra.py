@@ -224,9 +224,15 @@ def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> t
     queries = np.concatenate([points[interior], points[first_vertex]])
     owner = np.full(len(queries), -1, dtype=np.int64)
     for b in np.argsort(-np.abs(volume)):  # innermost last, so it wins
-        inside = geometry._RayLocator(points, triangles[shell == b], signed=False).winding(queries) % 2 == 1
-        inside[len(interior) + b] = False  # a shell's own vertex is on it, not inside
-        owner[inside] = b
+        tri = triangles[shell == b]
+        corners = points[tri.ravel()]
+        # only points in the shell's bounding box can be inside it (a file of many small bodies)
+        near = np.flatnonzero(np.all((queries >= corners.min(axis=0)) & (queries <= corners.max(axis=0)), axis=1))
+        near = near[near != len(interior) + b]  # a shell's own vertex is on it, not inside
+        if len(near) == 0:
+            continue
+        inside = geometry._RayLocator(points, tri, signed=False).winding(queries[near]) % 2 == 1
+        owner[near[inside]] = b
     node_owner, shell_owner = owner[: len(interior)], owner[len(interior):]
     shell_owner[outer] = outer
     if np.any(shell_owner < 0) or np.any(volume[shell_owner] < 0.0):
