@@ -14,7 +14,16 @@ import numpy as np
 
 from . import geometry, node_relax
 from .errors import GeometryError
-from .tet_quality import REPAIR_ANGLE, boundary_faces, dihedral_angles, orient_positive, tet_volumes
+from .tet_quality import (
+    FACES,
+    REPAIR_ANGLE,
+    boundary_faces,
+    dihedral_angles,
+    exposed_faces,
+    longest_edges,
+    orient_positive,
+    tet_volumes,
+)
 from .wall_projection import wall_projector
 
 # A Delaunay tetrahedron of a carved node set whose volume is below this fraction of the mean
@@ -59,22 +68,6 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
     return faces
 
 
-_TET_FACES = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])
-
-
-def _exposed_faces(tets: np.ndarray) -> np.ndarray:
-    """(M, 4) whether each face (rows of ``_TET_FACES``) of the (M, 4) ``tets`` belongs to no
-    other of them."""
-    faces = np.sort(tets[:, _TET_FACES].reshape(-1, 3), axis=1).astype(np.int64)
-    n = int(faces.max()) + 1 if len(faces) else 1
-    if n < 2**21:  # one int64 per face (three indices below 2^21 fit in 63 bits)
-        _, inverse, counts = np.unique((faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2], return_inverse=True,
-                                       return_counts=True)
-    else:
-        _, inverse, counts = np.unique(faces, axis=0, return_inverse=True, return_counts=True)
-    return (counts[inverse.reshape(-1)] == 1).reshape(-1, 4)
-
-
 def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray, wall: geometry.Wall) -> np.ndarray:
     """The (M, 4) carved ``tets`` without their caps: tetrahedra of four boundary nodes with two
     faces on the boundary and a dihedral angle below REPAIR_ANGLE, whose other two faces lie no
@@ -88,14 +81,13 @@ def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray, wall: geo
         if len(cand) == 0:
             break
         cand = cand[dihedral_angles(points, tets[cand]).min(axis=1) < REPAIR_ANGLE]
-        exposed = _exposed_faces(tets)[cand]
+        exposed = exposed_faces(tets)[cand]
         two = exposed.sum(axis=1) == 2
         cand, exposed = cand[two], exposed[two]
         if len(cand) == 0:
             break
-        centre = points[tets[cand][:, _TET_FACES]].mean(axis=2)  # (k, 4, 3) face centroids
-        c = points[tets[cand]]
-        edge = np.max(np.linalg.norm(c[:, [0, 0, 0, 1, 1, 2]] - c[:, [1, 2, 3, 2, 3, 3]], axis=2), axis=1)
+        centre = points[tets[cand][:, FACES]].mean(axis=2)  # (k, 4, 3) face centroids
+        edge = longest_edges(points, tets[cand])
         foot, _ = wall_projector(wall, centre.reshape(-1, 3), float(edge.max()))(centre.reshape(-1, 3))
         off = np.linalg.norm(foot - centre.reshape(-1, 3), axis=1).reshape(-1, 4)
         old = np.where(exposed, off, 0.0).max(axis=1)

@@ -20,8 +20,9 @@ _MAX_RING = 7
 _RATIO_BINS = np.linspace(0.0, 1.0, 11)
 # Six edges (i, j) of a tetrahedron and the two vertices (k, l) off each edge.
 _EDGES = ((0, 1, 2, 3), (0, 2, 1, 3), (0, 3, 1, 2), (1, 2, 0, 3), (1, 3, 0, 2), (2, 3, 0, 1))
-# Faces of a positively oriented tetrahedron, counter-clockwise seen from outside.
-_FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
+# Faces of a positively oriented tetrahedron, counter-clockwise seen from outside (face k
+# opposite corner k).
+FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
 
 
 def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -60,7 +61,7 @@ def radius_ratio(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     c = points[tets]
     a, b, d = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0], c[:, 3] - c[:, 0]
     six_v = np.abs(np.einsum("ij,ij->i", a, np.cross(b, d)))
-    area = sum(0.5 * np.linalg.norm(np.cross(c[:, q] - c[:, p], c[:, r] - c[:, p]), axis=1) for p, q, r in _FACES)
+    area = sum(0.5 * np.linalg.norm(np.cross(c[:, q] - c[:, p], c[:, r] - c[:, p]), axis=1) for p, q, r in FACES)
     r_in = 0.5 * six_v / area  # 3 V / A
     num = (np.einsum("ij,ij->i", a, a)[:, None] * np.cross(b, d) + np.einsum("ij,ij->i", b, b)[:, None]
            * np.cross(d, a) + np.einsum("ij,ij->i", d, d)[:, None] * np.cross(a, b))
@@ -125,7 +126,7 @@ class _LocalMesh:
             self._add(int(i), tuple(int(v) for v in tets[i]))
 
     def _keys(self, t: tuple[int, ...]):
-        faces = [tuple(sorted((t[a], t[b], t[c]))) for a, b, c in _FACES]
+        faces = [tuple(sorted((t[a], t[b], t[c]))) for a, b, c in FACES]
         edges = [tuple(sorted((t[i], t[j]))) for i, j, _, _ in _EDGES]
         return faces, edges
 
@@ -169,7 +170,7 @@ class _LocalMesh:
         edges of tet ``i``: (tets removed, tets added), before any validity check."""
         t = self.tets[i]
         out = []
-        for a, b, c in _FACES:
+        for a, b, c in FACES:
             face = tuple(sorted((t[a], t[b], t[c])))
             other = self.faces[face] - {i}
             if len(other) == 1:  # an interior face
@@ -291,13 +292,23 @@ def repair_slivers(points: np.ndarray, tets: np.ndarray, threshold: float = 10.0
     return tets, flips
 
 
-def boundary_faces(tets: np.ndarray) -> np.ndarray:
-    """(F, 3) the faces that belong to one tetrahedron only, outward for positive tetrahedra."""
-    faces = tets[:, _FACES].reshape(-1, 3)
-    key = np.sort(faces, axis=1).astype(np.int64)
+def exposed_faces(tets: np.ndarray) -> np.ndarray:
+    """(M, 4) whether each face of the (M, 4) ``tets`` (face k opposite corner k) belongs to no
+    other of them."""
+    key = np.sort(tets[:, FACES].reshape(-1, 3), axis=1).astype(np.int64)
     n = int(key.max()) + 1 if len(key) else 1
     if n < 2**21:  # one int64 per face: a 1-D unique is many times faster than rows
         key = (key[:, 0] * n + key[:, 1]) * n + key[:, 2]
     _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return faces[counts[inverse.reshape(-1)] == 1]
+    return (counts[inverse.reshape(-1)] == 1).reshape(-1, 4)
 
+
+def boundary_faces(tets: np.ndarray) -> np.ndarray:
+    """(F, 3) the faces that belong to one tetrahedron only, outward for positive tetrahedra."""
+    return tets[:, FACES].reshape(-1, 3)[exposed_faces(tets).reshape(-1)]
+
+
+def longest_edges(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """(M,) the longest edge of each of the (M, 4) ``tets`` on the (N, 3) ``points``."""
+    c = points[tets]
+    return np.max([np.linalg.norm(c[:, j] - c[:, i], axis=1) for i, j, _, _ in _EDGES], axis=0)

@@ -25,6 +25,7 @@ from .tet_quality import (
     REPAIR_ANGLE,
     boundary_faces,
     dihedral_angles,
+    longest_edges,
     orient_positive,
     quality,
     repair_slivers,
@@ -257,8 +258,7 @@ def outside_tetrahedra(points: np.ndarray, tets: np.ndarray, wall: geometry.Wall
     out = np.flatnonzero(geometry._RayLocator(wall.vertices, wall.triangles).winding(centroid) == 0)
     if len(out) == 0:
         return 0, 0.0, 0.0
-    c = points[tets[out]]
-    edge = np.max(np.linalg.norm(c[:, [0, 0, 0, 1, 1, 2]] - c[:, [1, 2, 3, 2, 3, 3]], axis=2), axis=1)
+    edge = longest_edges(points, tets[out])
     # a tetrahedron with a corner on or inside the wall has the wall within an edge of its
     # centroid; one with no wall triangle that near lies wholly outside (an untrusted file)
     foot, which = wall_projector(wall, centroid[out], float(edge.max()))(centroid[out])

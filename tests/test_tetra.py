@@ -11,7 +11,7 @@ import pytest
 from conftest import BRACKET_VOLUME, inside_bracket, inside_cube
 
 import packmesh
-from packmesh import carve, cli, gmsh_adapter, tetra
+from packmesh import carve, cli, gmsh_adapter, tet_quality, tetra
 from packmesh.errors import GeometryError, InputError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -442,7 +442,7 @@ def _fibonacci_sphere(count: int, radius: float = 1.0) -> np.ndarray:
 
 
 def _caps(points, kind, tets):
-    exposed = carve._exposed_faces(tets).sum(axis=1) == 2
+    exposed = tet_quality.exposed_faces(tets).sum(axis=1) == 2
     flat = tetra.dihedral_angles(points, tets).min(axis=1) < tetra.REPAIR_ANGLE
     return np.flatnonzero(np.all(kind[tets] == 1, axis=1) & exposed & flat)
 
