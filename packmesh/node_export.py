@@ -30,8 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import boundary as boundary_mod
@@ -41,6 +39,7 @@ from .boundary_nodes import feature_class, independent_set, surface_samples, thi
 from .errors import GeometryError, InputError
 from .geometry import Container, Wall
 from .metrics.nodes import voronoi_candidates
+from .surface import close_representatives
 from .surface_flips import delaunay_flips
 from .wall_projection import edge_projector, wall_projector
 
@@ -200,22 +199,18 @@ def _merge_coincident(nodes: BoundarySpheres, d: float) -> tuple[BoundarySpheres
     many nodes went (merged or apex). Nodes each within that of the next merge as one chain.
     Nodes pushed past the free end of a feature edge (engraved text's) all stop at that end,
     where their repulsion has no direction left to separate them."""
-    pairs = cKDTree(nodes.points).query_pairs(_COINCIDENT * d, output_type="ndarray")
-    if len(pairs) == 0:
-        return nodes, 0
     n = len(nodes)
-    _, label = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
-                                    directed=False)
-    first = np.full(label.max() + 1, n, dtype=np.int64)
-    np.minimum.at(first, label, np.arange(n))
-    tri, tri_surface = first[label][nodes.triangles], nodes.triangle_surface
+    representative = close_representatives(nodes.points, _COINCIDENT * d)
+    if np.array_equal(representative, np.arange(n)):
+        return nodes, 0
+    tri, tri_surface = representative[nodes.triangles], nodes.triangle_surface
     proper = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 2] != tri[:, 0])
     tri, tri_surface = tri[proper], tri_surface[proper]
     # a collapse across a triangle's far edge leaves it twice, facing both ways: a fin, not wall
     _, inverse, counts = np.unique(np.sort(tri, axis=1), axis=0, return_inverse=True, return_counts=True)
     single = counts[inverse.reshape(-1)] == 1
     tri, tri_surface = tri[single], tri_surface[single]
-    keep = np.unique(first[label]) if len(nodes.triangles) == 0 else np.unique(tri)  # a fin's apex goes too
+    keep = np.unique(representative) if len(nodes.triangles) == 0 else np.unique(tri)  # a fin's apex goes too
     out = _subset(nodes, keep)
     return replace(out, triangles=np.searchsorted(keep, tri), triangle_surface=tri_surface), n - len(keep)
 

@@ -43,24 +43,29 @@ def _plural(count: int, word: str) -> str:
     return f"{count} {word}" + ("" if count == 1 else "s")
 
 
+def close_representatives(vertices: np.ndarray, tol: float) -> np.ndarray:
+    """(V,) int64 the lowest index of each vertex's cluster of the (V, 3) ``vertices``: those
+    joined by chains of pairs closer than ``tol`` (each vertex its own where none is)."""
+    n = len(vertices)
+    pairs = cKDTree(vertices).query_pairs(tol, output_type="ndarray") if tol > 0 else np.zeros((0, 2), int)
+    if len(pairs) == 0:
+        return np.arange(n, dtype=np.int64)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    first = np.full(label.max() + 1, n, dtype=np.int64)
+    np.minimum.at(first, label, np.arange(n))
+    return first[label]
+
+
 def merge_close_vertices(vertices: np.ndarray, triangles: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, int]:
     """Merge vertices closer than ``tol`` (each cluster to its lowest index).
 
     Returns (vertices (V', 3), triangles (T, 3) re-indexed, number of vertices removed); unused
     vertices are dropped.
     """
-    pairs = cKDTree(vertices).query_pairs(tol, output_type="ndarray") if tol > 0 else np.zeros((0, 2), int)
-    n = len(vertices)
-    if len(pairs):
-        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-        _, label = connected_components(graph, directed=False)
-        first = np.full(label.max() + 1, n, dtype=np.int64)
-        np.minimum.at(first, label, np.arange(n))
-        triangles = first[label][triangles]
-    removed = 0
-    if len(pairs):
-        removed = n - len(np.unique(label))
-    used, inverse = np.unique(triangles, return_inverse=True)
+    representative = close_representatives(vertices, tol)
+    removed = len(vertices) - len(np.unique(representative))
+    used, inverse = np.unique(representative[triangles], return_inverse=True)
     return vertices[used], inverse.reshape(-1, 3).astype(np.int64), int(removed)
 
 
