@@ -101,11 +101,10 @@ def delaunay_flips(points: np.ndarray, triangles: np.ndarray, wall: Wall, spacin
         if len(t1) == 0:
             break
         ok = _faces_agree(points, a, b, c, d)
-        new_mid, old_mid = 0.5 * (points[c] + points[d]), 0.5 * (points[a] + points[b])
-        reach = 2.0 * spacing
-        new_off = _off_wall(new_mid, wall, reach)  # inf where no wall triangle is that near: no flip
-        ok &= np.isfinite(new_off) & (new_off <= _off_wall(old_mid, wall, reach) + _OFF_WALL * np.linalg.norm(
-            points[c] - points[d], axis=1))
+        # both diagonals' midpoints in one projection: inf where no wall triangle is that near, no flip
+        new_off, old_off = np.split(_off_wall(0.5 * np.concatenate([points[c] + points[d], points[a] + points[b]]),
+                                              wall, 2.0 * spacing), 2)
+        ok &= np.isfinite(new_off) & (new_off <= old_off + _OFF_WALL * np.linalg.norm(points[c] - points[d], axis=1))
         used = np.zeros(len(tri), bool)
         made: set[tuple[int, int]] = set()
         chosen = []
