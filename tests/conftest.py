@@ -41,6 +41,16 @@ def fcc_lattice(cells: int, a: float = 1.0, closed: bool = False) -> np.ndarray:
     return p[np.all(p <= cells * a * (1 + 1e-12), axis=1)] if closed else p
 
 
+def box_surface(lo, hi, inward: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The (8, 3) corners and (12, 3) outward (or inward) triangles of the axis-aligned box
+    [lo, hi]."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)] for k in range(8)])
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    tri = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    return corners, tri[:, ::-1] if inward else tri
+
+
 @pytest.fixture(scope="session")
 def geometries() -> Path:
     return GEOMETRIES

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import box_surface
 
 import packmesh
 from packmesh import carve
@@ -94,9 +95,7 @@ def test_no_flip_cuts_across_a_crease():
     """Two triangles meeting along a cube's edge, one on each face, with their far corners close
     to that edge: the edge is far from Delaunay, but its other diagonal cuts across the cube's
     edge, off the wall, so it stays; an empty surface is returned as it is."""
-    corners = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], float)
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    box = Wall(corners, np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]), np.zeros(12, np.int32))
+    box = Wall(*box_surface([0, 0, 0], [1, 1, 1]), np.zeros(12, np.int32))
     points = np.array([[0.2, 0, 0], [0.8, 0, 0], [0.5, 0.02, 0], [0.5, 0, 0.02]])
     tri = np.array([[1, 0, 2], [0, 1, 3]])
     assert _opposite_angles(points, tri).max() > np.pi + 0.5

@@ -8,7 +8,7 @@ import gmsh
 import meshio
 import numpy as np
 import pytest
-from conftest import BRACKET_VOLUME, inside_bracket, inside_cube
+from conftest import BRACKET_VOLUME, box_surface, inside_bracket, inside_cube
 
 import packmesh
 from packmesh import carve, cli, gmsh_adapter, tet_quality, tetra
@@ -369,20 +369,11 @@ def test_carve_refuses_parts_that_touch_along_an_edge():
     assert len(carve.carved_surface(points, kind, container, "one tetrahedron")) == 4
 
 
-def _box(lo, hi, inward=False):
-    """The 8 corners and 12 outward (or inward) triangles of an axis-aligned box."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    corners = np.array([[hi[i] if (k >> i) & 1 else lo[i] for i in range(3)] for k in range(8)])
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    tri = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
-    return corners, tri[:, ::-1] if inward else tri
-
-
 def test_bodies_of_nested_and_separate_shells():
     """A hollow box with a box in its cavity and a box apart: three bodies, the cavity with the
     box around it, each interior node with the innermost outer shell around it."""
-    shells = [_box([0, 0, 0], [3, 3, 3]), _box([0.5] * 3, [2.5] * 3, inward=True), _box([1] * 3, [2] * 3),
-              _box([4, 0, 0], [5, 1, 1])]
+    shells = [box_surface([0, 0, 0], [3, 3, 3]), box_surface([0.5] * 3, [2.5] * 3, inward=True),
+              box_surface([1] * 3, [2] * 3), box_surface([4, 0, 0], [5, 1, 1])]
     points = np.concatenate([c for c, _ in shells])
     triangles = np.concatenate([t + 8 * k for k, (_, t) in enumerate(shells)])
     nodes = np.array([[0.25, 0.25, 0.25], [1.5, 1.5, 1.5], [4.5, 0.5, 0.5], [2.8, 0.2, 2.9]])
@@ -483,7 +474,7 @@ def test_caps_of_a_curved_wall_are_peeled():
 def test_a_thin_tetrahedron_across_a_feature_edge_is_not_peeled():
     """Two nodes on a cube's edge and one close to it on each face: a sliver (6.6 deg) with two
     boundary faces, but its other two faces cut across the edge, so it stays."""
-    corners, tri = _box([0, 0, 0], [1, 1, 1])
+    corners, tri = box_surface([0, 0, 0], [1, 1, 1])
     wall = tetra.geometry.Wall(corners, tri, np.zeros(len(tri), np.int32))
     points = np.array([[0.2, 0, 0], [0.8, 0, 0], [0.25, 0.04, 0], [0.75, 0, 0.04], [0.5, 0.3, 0.3]])
     kind = np.array([1, 1, 1, 1, 0], np.int8)
