@@ -173,8 +173,18 @@ def place_boundary(
         # spheres smaller than the boundary ones it is sampled closer, to keep them below r_min
         closer = 0.5 + 0.5 * min(passing, 1.0)
         ds = d if closer == 1.0 else (lambda p: closer * at(d, p)) if callable(d) else closer * d
-        sampled = sample_surface(container, radius, ds, rng if rng is not None else np.random.default_rng(0))
-        return check_coverage(container, replace(sampled, method=f"sampled ({exc})"), ds, passing)
+        rng = rng if rng is not None else np.random.default_rng(0)
+        try:
+            checked = check_coverage(container, sample_surface(container, radius, ds, rng), ds, passing)
+        except GeometryError as again:
+            if not callable(ds):
+                raise GeometryError(f"{again} (sampled after the gmsh surface mesh failed: {exc})") from exc
+            try:  # long triangles across the field, sampled at their finest spacing
+                checked = check_coverage(container, sample_surface(container, radius, ds, rng, spanned=True), ds,
+                                         passing)
+            except GeometryError:
+                raise GeometryError(f"{again} (sampled after the gmsh surface mesh failed: {exc})") from exc
+        return replace(checked, method=f"{checked.method} ({exc})")
 
 
 # A wall point this many boundary radii from every boundary centre lies in an opening of the
@@ -218,8 +228,9 @@ def check_coverage(
     if excess[worst] > 1.0:
         shown = f"{gap[worst]:.3g}" if np.isfinite(gap[worst]) else f"over {2 * limit[worst]:.3g}"
         raise GeometryError(
-            f"{container.source}: the {spheres.method} leaves a hole in the wall (a wall point {shown} from the "
-            f"nearest boundary node, more than the {limit[worst]:.3g} an internal sphere needs to pass)"
+            f"{container.source}: the boundary spheres ({spheres.method}) leave a hole in the wall (a wall point "
+            f"{shown} from the nearest boundary node, more than the {limit[worst]:.3g} an internal sphere needs to "
+            "pass)"
         )
     return spheres
 
@@ -326,10 +337,44 @@ def _meshed_boundary(container: Container, radius: Radius, d: Radius, reparametr
 # Surface sampling: candidates per target-spacing squared of area, and the first guess of
 # median spacing over exclusion distance.
 _CANDIDATES_PER_AREA = 10.0
+# A triangle whose corners' spacing falls below this share of its centroid's spans the field
+# (:func:`_face_candidates`).
+_SPANNED = 0.8
 _NN_PER_EXCLUSION = 1.15
 
 
-def sample_surface(container: Container, radius: Radius, spacing: Radius, rng: np.random.Generator) -> BoundarySpheres:
+def _face_candidates(
+    c: np.ndarray, area: np.ndarray, spacing: Radius, rng: np.random.Generator, spanned: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random candidate points on the (T, 3, 3) triangles c of areas (T,), about
+    ``_CANDIDATES_PER_AREA`` per spacing squared at each triangle's centroid: their triangles
+    (m,) and points (m, 3). With ``spanned`` (and a local spacing) a triangle whose corners ask
+    for less than ``_SPANNED`` of its centroid's spacing (a long STL triangle across a graded
+    field, whose fine end the centroid's spacing leaves bare) is drawn at the finest of them,
+    each of its points kept with the probability (finest / local)^2."""
+    mid = at(spacing, c.mean(axis=1))
+    spans = np.zeros(0, np.int64)
+    density = mid
+    if spanned and callable(spacing):
+        finest = np.minimum(mid, np.min([at(spacing, c[:, k]) for k in range(3)], axis=0))
+        spans = np.flatnonzero(finest < _SPANNED * mid)
+        density = np.where(finest < _SPANNED * mid, finest, mid)
+    m = rng.poisson(area * _CANDIDATES_PER_AREA / density**2)
+    f_idx = np.repeat(np.arange(len(area)), m)
+    a, b = rng.random((2, len(f_idx)))
+    flip = a + b > 1.0
+    a, b = np.where(flip, 1.0 - a, a), np.where(flip, 1.0 - b, b)
+    f_pts = c[f_idx, 0] + a[:, None] * (c[f_idx, 1] - c[f_idx, 0]) + b[:, None] * (c[f_idx, 2] - c[f_idx, 0])
+    if len(spans):
+        drawn = np.flatnonzero(np.isin(f_idx, spans))
+        keep = np.ones(len(f_idx), dtype=bool)
+        keep[drawn] = rng.random(len(drawn)) < (density[f_idx[drawn]] / at(spacing, f_pts[drawn])) ** 2
+        f_idx, f_pts = f_idx[keep], f_pts[keep]
+    return f_idx, f_pts
+
+
+def sample_surface(container: Container, radius: Radius, spacing: Radius, rng: np.random.Generator,
+                   spanned: bool = False) -> BoundarySpheres:
     """Boundary spheres sampled on a triangulated wall at the target spacing.
 
     Corners first, then points along feature edges (dihedral angle above 30 degrees), then
@@ -337,6 +382,8 @@ def sample_surface(container: Container, radius: Radius, spacing: Radius, rng: n
     median nearest-neighbour distance meets ``spacing``. ``radius`` and ``spacing`` are
     numbers or local values at (m, 3) points; with a local spacing each candidate has its own
     exclusion distance, and the median of nearest-neighbour distance over local spacing is 1.
+    ``spanned``: triangles across the field sampled at their finest spacing
+    (:func:`_face_candidates`), where sampling at their centroids' left a hole.
     """
     wall = container.wall
     v, c = wall.vertices, wall.corners
@@ -355,13 +402,7 @@ def sample_surface(container: Container, radius: Radius, spacing: Radius, rng: n
     e_pts = v[edges[e_idx, 0]] + frac[:, None] * (v[edges[e_idx, 1]] - v[edges[e_idx, 0]])
     e_nrm = fn[pair[e_idx, 0]] + fn[pair[e_idx, 1]]
     e_tag = np.minimum(wall.surface[pair[e_idx, 0]], wall.surface[pair[e_idx, 1]])
-    # candidates on faces, area-weighted
-    m = rng.poisson(area * _CANDIDATES_PER_AREA / at(spacing, c.mean(axis=1)) ** 2)
-    f_idx = np.repeat(np.arange(len(area)), m)
-    a, b = rng.random((2, len(f_idx)))
-    flip = a + b > 1.0
-    a, b = np.where(flip, 1.0 - a, a), np.where(flip, 1.0 - b, b)
-    f_pts = c[f_idx, 0] + a[:, None] * (c[f_idx, 1] - c[f_idx, 0]) + b[:, None] * (c[f_idx, 2] - c[f_idx, 0])
+    f_idx, f_pts = _face_candidates(c, area, spacing, rng, spanned)
     vn = vertex_normals(v, wall.triangles)
     v_tag = _node_surfaces(len(v), wall.triangles, wall.surface)
     pts = np.concatenate([v[corners], e_pts, f_pts])

@@ -177,6 +177,26 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
     )
 
 
+def thick_enough(container, plan, rng: np.random.Generator, replan):
+    """``plan`` (a :class:`~packmesh.sizing.SizePlan`) if its slabs hold its spheres
+    (:func:`check_thickness`), else ``replan(fallback)``, the plan of its size field's fallback,
+    if that one's do (``auto`` at a fixed n, see :func:`packmesh.feature_size.auto_field`); else
+    the first refusal. The checks draw from children of ``rng``: its own stream is unchanged."""
+    try:
+        check_thickness(container, plan.n, plan.boundary_radius(), rng.spawn(1)[0], n_given=not plan.n_estimated)
+        return plan
+    except GeometryError as first:
+        fallback = getattr(plan.diameter, "fallback", None)
+        if fallback is None:
+            raise
+        other = replan(fallback)
+        try:
+            check_thickness(container, other.n, other.boundary_radius(), rng.spawn(1)[0])
+        except GeometryError:
+            raise first from None
+        return other
+
+
 def _rotation_x(angle: float) -> np.ndarray:
     ca, sa = math.cos(angle), math.sin(angle)
     return np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])

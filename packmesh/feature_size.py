@@ -356,18 +356,36 @@ class _Floored:
         return np.maximum(self.field(x), self.floor)
 
 
+class _Deferred:
+    """A field built on its first call (a fallback that is usually never asked for)."""
+
+    def __init__(self, build: Callable[[], Callable[[np.ndarray], np.ndarray]]):
+        self.build, self.field = build, None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        if self.field is None:
+            self.field = self.build()
+        return self.field(x)
+
+
 def auto_field(container: Container, diameter: float, k: float = K_LAYERS, grading: float = GRADING,
-               fit: Callable[[Callable[[np.ndarray], np.ndarray], float, float], tuple[float, float]] | None = None,
+               fit: Callable[[Callable[[np.ndarray], np.ndarray], float, float], tuple[float, float, float]]
+               | None = None,
                ) -> SizeField:
     """The ``auto`` size field of ``container`` with global diameter ``diameter`` (see the
     module docstring); its ``info`` holds k, g, the thickness percentiles and counts.
 
-    ``fit(field, diameter, top) -> (cap, floor)``: with a sphere count to meet, given the field
-    capped at ``top`` = :data:`MAX_CAP_RISE` x ``diameter``, the cap (the size in thick parts,
-    between ``diameter`` and ``top``) and the floor (the finest size) that meet it: the thin
-    sections keep their sizes while the cap can meet the count, and where even ``top`` leaves
-    too many spheres, the finest sections coarsen to the floor. Without it the cap is
-    ``diameter`` and the floor ``diameter`` / :data:`MAX_RATIO`."""
+    ``fit(field, diameter, top) -> (cap, floor, scale)``: with a sphere count to meet, given the
+    field capped at ``top`` = :data:`MAX_CAP_RISE` x ``diameter``, the cap (the size in thick
+    parts, between ``diameter`` and ``top``) at which the thin sections keep their sizes; where
+    even ``top`` leaves too many spheres, two ways to meet the count with the cap at ``top``: the
+    floor (the finest sections coarsen to it) and the scale s (every thin section coarsens
+    together, min(top, s h): each keeps its share of the spacings across it, ``t / (k s)``, and
+    the graded zones grow at s times the rate). The field floors; with a scale above 1 its
+    ``fallback`` is the scaled field, which the thickness check tries where the floored one
+    leaves a slab too thin (the floor takes the sizes from the thinnest sections, the scale from
+    all of them). Without ``fit`` the cap is ``diameter``, the floor ``diameter`` /
+    :data:`MAX_RATIO` and the scale 1."""
     if not (math.isfinite(diameter) and diameter > 0):
         raise InputError(f"--size auto: the global diameter must be positive and finite, got {diameter}")
     if not (k > 0 and grading > 0):
@@ -383,17 +401,25 @@ def auto_field(container: Container, diameter: float, k: float = K_LAYERS, gradi
     sizes = np.tile(a[thin], len(_CHORD))
     box = container.bbox
     field = _GradedMinimum(centres, sizes, grading, top, *box)
-    cap, floor = (diameter, floor_size) if fit is None else fit(field, diameter, top)
+    cap, floor, scale = (diameter, floor_size, 1.0) if fit is None else fit(field, diameter, top)
     cap, floor = min(top, max(diameter, float(cap))), min(float(cap), max(floor_size, float(floor)))
     if cap < top:
         field = _GradedMinimum(centres, sizes, grading, cap, *box)
+    base = {"k": float(k), "uniform_diameter": float(diameter), "diameter": float(cap),
+            "wall_samples": len(wt.points), "sampling_passes": wt.passes, "sources": len(centres),
+            "thickness_percentiles": wt.percentiles()}
+
+    def info(floor: float, scale: float) -> dict:
+        finest = max(floor, scale * float(a.min())) if len(a) else cap
+        return {**base, "grading": float(grading * scale), "min_size": float(min(cap, finest)),
+                "thin_scale": float(scale),
+                "thin_area_fraction": float(wt.weight[np.maximum(scale * a, floor) < cap].sum() / wt.weight.sum()),
+                "floored_samples": int(np.count_nonzero(wt.thickness / k < floor))}
+
+    fallback = None
+    if scale > 1.0:
+        fallback = SizeField("auto", "auto", None, _Deferred(
+            lambda: _GradedMinimum(centres, sizes * scale, grading * scale, top, *box)), info(floor_size, scale))
     if floor > floor_size:
         field = _Floored(field, floor)
-    info = {
-        "k": float(k), "grading": float(grading), "diameter": float(cap), "uniform_diameter": float(diameter),
-        "min_size": float(floor), "wall_samples": len(wt.points), "sampling_passes": wt.passes,
-        "sources": len(centres), "thin_area_fraction": float(wt.weight[a < cap].sum() / wt.weight.sum()),
-        "floored_samples": int(np.count_nonzero(wt.thickness / k < floor)),
-        "thickness_percentiles": wt.percentiles(),
-    }
-    return SizeField("auto", "auto", None, field, info)
+    return SizeField("auto", "auto", None, field, info(floor, 1.0), fallback=fallback)

@@ -408,8 +408,8 @@ def pack(
     if progress:
         progress("surface mesh", 0, math.nan, math.nan)
     rng = np.random.default_rng(seed)
-    checks.check_thickness(container, plan.n, plan.boundary_radius(), rng.spawn(1)[0],  # rng's stream unchanged
-                           n_given=not plan.n_estimated)
+    plan = checks.thick_enough(container, plan, rng,
+                               lambda field: plan_sizes(container, plan.n, None, field, psd, params.phi_estimate))
     walls = boundary_mod.place_boundary(container, plan.boundary_radius(), overlap, rng, plan.passing)
     clock.lap("surface_mesh")
     return _finish(container, plan, walls, rng, params, progress, clock, seed, overlap, boundary_nodes)

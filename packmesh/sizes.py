@@ -69,7 +69,7 @@ class SizeField:
     kind: "constant", "expression", "auto", "gmsh" or "callable"; spec: the text given (for the
     report); constant: the diameter of a constant field, else None; function: the underlying
     ``(m, 3) -> (m,)`` map (None for a constant); info: what built the field (for ``auto``
-    and ``gmsh``: its parameters and statistics), for the report.
+    and ``gmsh``: its parameters and statistics), for the report; fallback: see below.
 
     Calling the field checks its values: a value that is not positive and finite raises
     InputError naming the spec and the point.
@@ -80,6 +80,9 @@ class SizeField:
     constant: float | None = None
     function: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False, repr=False)
     info: dict = field(default_factory=dict, compare=False, repr=False)
+    #: another field that meets the same sphere count, for the thickness check to try where it
+    #: refuses this one (``auto`` at a fixed n: the thin sections coarsened together, not floored)
+    fallback: SizeField | None = field(default=None, compare=False, repr=False)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)

@@ -213,23 +213,24 @@ def _bisect_log(count, lo: float, hi: float, n: int) -> float:
 
 
 def _auto_fitter(container, n: int, phi: float):
-    """``fit`` for ``auto`` (:func:`packmesh.feature_size.auto_field`): (cap, floor) at which the
-    field clip(h, floor, cap) fills the container with n spheres at phi (eq. 5 generalised, on
-    the plan's lattice). The cap first, between the uniform ``diameter`` (where the count is at
-    least n) and ``top``; where even ``top`` leaves more than n, the floor, raised from the
-    field's finest size."""
-    def fit(field, diameter: float, top: float) -> tuple[float, float]:
+    """``fit`` for ``auto`` (:func:`packmesh.feature_size.auto_field`): (cap, floor, scale) at
+    which the field fills the container with n spheres at phi (eq. 5 generalised, on the plan's
+    lattice). The cap first, between the uniform ``diameter`` (where the count is at least n)
+    and ``top``; where even ``top`` leaves more than n, the floor, raised from the field's finest
+    size, and the thin sections' scale s (of min(top, s h)), each meeting n alone."""
+    def fit(field, diameter: float, top: float) -> tuple[float, float, float]:
         lattice = container.lattice_points(_PLAN_SAMPLES)
         h = np.concatenate([field(lattice[lo:lo + 200_000]) for lo in range(0, len(lattice), 200_000)])
         weight = container.volume / max(len(lattice), 1)
 
-        def count(cap: float, floor: float = 0.0) -> float:
-            return phi * weight * float(np.sum(np.clip(h, floor, cap) ** -3.0)) / (math.pi / 6.0)
+        def count(cap: float, floor: float = 0.0, scale: float = 1.0) -> float:
+            return phi * weight * float(np.sum(np.clip(scale * h, floor, cap) ** -3.0)) / (math.pi / 6.0)
 
         finest = float(h.min())
         if count(top) <= n:
-            return _bisect_log(count, diameter, top, n), finest
-        return top, _bisect_log(lambda f: count(top, f), finest, top, n)
+            return _bisect_log(count, diameter, top, n), finest, 1.0
+        return (top, _bisect_log(lambda f: count(top, f), finest, top, n),
+                _bisect_log(lambda s: count(top, 0.0, s), 1.0, top / finest, n))
     return fit
 
 

@@ -81,7 +81,7 @@ def test_a_hole_in_the_boundary_layer_is_refused(cube):
             assert on_face.sum() > 4.0 / (d * d)  # at least 4 samples per spacing squared of each face
     patch = (np.abs(b.points[:, 2] - 1.0) < 1e-9) & (np.linalg.norm(b.points[:, :2] - 0.5, axis=1) < 2.5 * r)
     holed = replace(b, points=b.points[~patch], radius=b.radius[~patch])
-    with pytest.raises(GeometryError, match="leaves a hole in the wall"):
+    with pytest.raises(GeometryError, match="leave a hole in the wall"):
         check_coverage(cube, holed, d)
 
 

@@ -172,6 +172,31 @@ def test_with_too_small_an_n_the_finest_sections_coarsen_first(tee):
     assert plan.diameter(np.array([[1.5, 0.5, 0.5]]))[0] == pytest.approx(info["min_size"])
 
 
+def test_the_fallback_coarsens_the_thin_sections_together(tee):
+    """The same count's fallback field: the cap stays at the largest and the thin sections'
+    sizes rise by one scale until n is met: the fin keeps its share of the spacings across it
+    (FIN / (k scale)), the graded zone around it grows at scale times the rate, and the common
+    scale of its plan stays 1."""
+    from packmesh import pipeline
+
+    fallback = pipeline.plan_sizes(tee, 1500, None, "auto", None, 0.64).diameter.fallback
+    plan = pipeline.plan_sizes(tee, 1500, None, fallback, None, 0.64)
+    info = plan.diameter.info
+    top = fs.MAX_CAP_RISE * info["uniform_diameter"]
+    assert info["diameter"] == pytest.approx(top)
+    scale = info["thin_scale"]
+    assert scale > 1.05
+    assert info["grading"] == pytest.approx(scale * fs.GRADING)
+    assert plan.scale == pytest.approx(1.0, abs=0.03)
+    fin = plan.diameter(np.array([[1.5, 0.5, 0.5]]))[0]
+    assert fin == pytest.approx(scale * FIN / fs.K_LAYERS, rel=0.15)
+    assert plan.diameter(np.array([[0.2, 0.5, 0.5]]))[0] == pytest.approx(top)
+    # where the fin meets the block the size grades at scale times the rate, not more
+    x = np.column_stack([np.linspace(0.6, 0.95, 36), np.full(36, 0.5), np.full(36, 0.5)])
+    h = plan.diameter(x)
+    assert np.all(np.abs(np.diff(h)) <= scale * fs.GRADING * 0.01 * (1 + 1e-9))
+
+
 def _corpus_file(name: str):
     from pathlib import Path
 
@@ -187,15 +212,42 @@ ANGLE_BLOCK = _corpus_file("angle_block.STL")
 
 @pytest.mark.skipif(ANGLE_BLOCK is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
 def test_angle_block_at_too_small_an_n_is_refused_before_packing_with_the_n_that_fits():
-    """At -n 2000 the floor of angle_block's field rises to about the uniform spacing, and its
-    slabs (about 3.4 local radii thick) trap more spheres than a run may remove: the thickness
-    check refuses it in one line, naming an n above 2000, before any boundary sphere is placed."""
+    """At -n 1000 neither of angle_block's auto fields (the finest sections floored, or every
+    thin section coarsened together) holds its slabs (about 3.4 local radii thick) without
+    trapping more spheres than a run may remove: the thickness check refuses it in one line,
+    naming an n above 1000, before any boundary sphere is placed; at the n it names, the check
+    passes."""
     import packmesh
+    from packmesh import checks, pipeline
     from packmesh.errors import GeometryError
 
     with pytest.raises(GeometryError) as err:
-        packmesh.pack(ANGLE_BLOCK, 2000, seed=0, size="auto")
+        packmesh.pack(ANGLE_BLOCK, 1000, seed=0, size="auto")
     msg = str(err.value)
     assert "\n" not in msg and "angle_block.STL" in msg and "too thin for the local sphere sizes" in msg
     suggested = int(msg.split("(-n ")[1].split(" ")[0])
-    assert suggested > 2000
+    assert suggested > 1000
+    container = geometry.load(ANGLE_BLOCK)
+    plan = pipeline.plan_sizes(container, suggested, None, "auto", None, 0.64)
+    checks.check_thickness(container, plan.n, plan.boundary_radius(), np.random.default_rng(0))
+
+
+@pytest.mark.skipif(ANGLE_BLOCK is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
+def test_angle_block_at_2000_is_held_by_the_fallback():
+    """At -n 2000 the floored field leaves angle_block's thinnest slabs too thin (the floor
+    rises to about the uniform spacing), and the fallback, every thin section coarsened
+    together, holds them: the check hands back the fallback's plan, which meets the same n."""
+    from packmesh import checks, pipeline
+    from packmesh.errors import GeometryError
+
+    container = geometry.load(ANGLE_BLOCK)
+
+    def replan(field):
+        return pipeline.plan_sizes(container, 2000, None, field, None, 0.64)
+
+    plan = replan("auto")
+    with pytest.raises(GeometryError, match="too thin"):
+        checks.check_thickness(container, plan.n, plan.boundary_radius(), np.random.default_rng(0))
+    held = checks.thick_enough(container, plan, np.random.default_rng(0), replan)
+    assert held.diameter is plan.diameter.fallback and held.n == 2000
+    assert held.diameter.info["thin_scale"] > 1.0 and held.scale == pytest.approx(1.0, abs=0.03)

@@ -134,6 +134,43 @@ def test_sampled_boundary_follows_a_graded_field(cube):
     assert np.allclose(b.radius, rb(b.points))
 
 
+def test_sampled_boundary_covers_long_triangles_across_a_graded_field(tmp_path, monkeypatch):
+    """An STL cube of 12 triangles, each spanning the whole 10:1 field: sampled at their
+    centroids' spacing they leave a hole at the fine end; sampled at the finest spacing a
+    triangle meets (what the boundary falls back to), none."""
+    from conftest import box_surface
+
+    corners, tri = box_surface((0, 0, 0), (1, 1, 1))
+    lines = ["solid cube"]
+    for t in tri:
+        lines += ["facet normal 0 0 0", "outer loop", *[f"vertex {' '.join(map(str, corners[k]))}" for k in t],
+                  "endloop", "endfacet"]
+    stl = tmp_path / "cube.stl"
+    stl.write_text("\n".join(lines + ["endsolid cube"]) + "\n")
+    cube = packmesh.geometry.load(stl)
+
+    def rb(p):
+        return 0.02 + 0.18 * p[:, 0]
+
+    def d(p):
+        return boundary.target_spacing(rb(p), 0.5)
+
+    with pytest.raises(GeometryError, match="leave a hole"):
+        boundary.check_coverage(cube, boundary.sample_surface(cube, rb, d, np.random.default_rng(3)), d)
+    b = boundary.check_coverage(cube, boundary.sample_surface(cube, rb, d, np.random.default_rng(3), spanned=True), d)
+    fine = b.points[:, 0] < 0.1
+    ratio = nearest_neighbour_distance(b.points) / d(b.points)
+    assert 0.8 < np.median(ratio[fine]) < 1.2
+
+    def failed(*args, **kwargs):
+        raise GeometryError(f"{stl}: the gmsh surface mesh failed")
+
+    monkeypatch.setattr(boundary, "_meshed_boundary", failed)  # the boundary falls back to both samples in turn
+    placed = boundary.place_boundary(cube, rb, 0.5, np.random.default_rng(3))
+    assert placed.method.startswith("sampled") and "gmsh surface mesh failed" in placed.method
+    boundary.check_coverage(cube, placed, d)
+
+
 def test_independent_set_with_local_exclusion():
     """Per-point exclusion distances: kept points are never closer than the mean of their two
     distances, and every dropped point has a kept one within its own."""
@@ -174,7 +211,7 @@ def test_smallest_sphere_cannot_pass_the_boundary_layer(cube):
     assert np.all(_wall_gap(cube, b) - r < 0.5 * r)
     loose = boundary.make_boundary(cube, r, 0.04)  # spacing 1.92 r: openings near 0.2 r
     boundary.check_coverage(cube, loose, boundary.target_spacing(r, 0.04))
-    with pytest.raises(GeometryError, match="leaves a hole"):
+    with pytest.raises(GeometryError, match="leave a hole"):
         boundary.check_coverage(cube, loose, boundary.target_spacing(r, 0.04), passing=0.1)
 
 
