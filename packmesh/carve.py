@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import geometry, node_relax
+from .bodies import bodies_of, node_bodies
 from .errors import GeometryError
 from .tet_quality import (
     FACES,
@@ -29,6 +30,11 @@ from .wall_projection import wall_projector
 # A Delaunay tetrahedron of a carved node set whose volume is below this fraction of the mean
 # is a flat sliver on a planar wall (four co-planar boundary nodes), not part of the volume.
 _CARVE_FLAT = 1e-6
+# Of four boundary nodes, a tetrahedron of volume below this times its longest edge cubed (a
+# regular one has 0.118) lies on the wall: nearly co-planar nodes of a flat face, which qhull
+# joins into fans of slivers. Where a fan cut at _CARVE_FLAT leaves the surface pinched along an
+# edge, the carve keeps none of them (not always: on a curved wall they are caps).
+_WALL_FLAT = 1e-3
 # Caps (boundary slivers) exposed by peeling are peeled in turn, at most this many times.
 _PEEL_PASSES = 3
 # A cap is peeled only where its two inner faces lie off the wall by at most this share of its
@@ -42,30 +48,71 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
     ``points`` (``kind`` 1).
 
     For node sets that come without one (a thinned or sampled wall): the Delaunay tetrahedra of
-    all nodes whose centroid lies inside ``container`` and that are not flat; their boundary
+    all nodes whose centroid lies inside ``container`` and that are not flat, each body of the
+    container carved from its own nodes (:func:`packmesh.bodies.node_bodies`); their boundary
     faces are the triangulation. Raises GeometryError unless those faces join boundary nodes
     only, use every one and close up, i.e. unless the boundary nodes sample the wall finely
     enough for the interior nodes that lie next to it. ``shift`` (N, 3): a tiny displacement of
     the nodes for the triangulation only (qhull is faster off coplanar groups).
     """
-    tets = orient_positive(points, node_relax.delaunay(points, shift, where).astype(np.int64))
-    vol = tet_volumes(points, tets)
-    centroid = points[tets].mean(axis=1)
-    tets = _peel_caps(points, kind, tets[(vol > _CARVE_FLAT * vol.mean()) & container.contains(centroid)],
-                      container.wall)
-    faces = boundary_faces(tets)
+    body = node_bodies(container.wall, points, kind)
+    parts = [np.arange(len(points))] if body.max(initial=0) <= 0 else [np.flatnonzero(body == b)
+                                                                       for b in range(int(body.max()) + 1)]
+    faces = _carved_faces(points, kind, container, where, shift, parts, wall_flat=False)
+    unshared = unshared_edges(faces)
+    if unshared:
+        # carved parts that touch along an edge: gmsh cannot mesh inside such a surface. Where a
+        # fan of slivers on a flat face was cut (part of it flatter than _CARVE_FLAT), carving
+        # every such sliver away closes it; on a curved wall those are caps, peeled with care.
+        try:
+            faces = _carved_faces(points, kind, container, where, shift, parts, wall_flat=True)
+        except GeometryError:
+            faces = None
+        if faces is None or unshared_edges(faces):
+            raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not "
+                                f"a manifold surface ({unshared} edges not shared by exactly two)")
+    return faces
+
+
+def _carved_faces(points: np.ndarray, kind: np.ndarray, container, where: str, shift: np.ndarray | None,
+                  parts: list[np.ndarray], wall_flat: bool) -> np.ndarray:
+    """The boundary faces (F, 3) of the carved tetrahedra of each body's nodes ``parts`` (one
+    part: the container as a whole), caps peeled; ``wall_flat``: drop the slivers of four
+    boundary nodes as well (:data:`_WALL_FLAT`). GeometryError unless the faces join boundary
+    nodes only and use every one."""
+    tets = np.concatenate([_carved_tets(points, kind, container, where, shift, part, len(parts) > 1 and b, wall_flat)
+                           for b, part in enumerate(parts)])
+    faces = boundary_faces(_peel_caps(points, kind, tets, container.wall))
     bad = int(np.count_nonzero(np.any(kind[faces] != 1, axis=1)))
     missing = int(np.count_nonzero(kind == 1) - len(np.unique(faces[np.all(kind[faces] == 1, axis=1)])))
     if bad or missing:
         raise GeometryError(f"{where}: the boundary nodes do not close the node set ({bad} boundary faces of the "
                             f"Delaunay mesh carved to the container touch an interior node, {missing} boundary "
                             "nodes lie on none); the wall is sampled too coarsely for its interior nodes")
-    unshared = unshared_edges(faces)
-    if unshared:
-        # carved parts that touch along an edge: gmsh cannot mesh inside such a surface
-        raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not a "
-                            f"manifold surface ({unshared} edges not shared by exactly two)")
     return faces
+
+
+def _carved_tets(points: np.ndarray, kind: np.ndarray, container, where: str, shift: np.ndarray | None,
+                 part: np.ndarray, body: int | bool, wall_flat: bool = False) -> np.ndarray:
+    """(M, 4) the Delaunay tetrahedra of the nodes ``part`` (indices into the (N, 3) ``points``)
+    that are not flat and whose centroid lies inside the container, or (with ``body``, a number)
+    inside that body of it: each body is carved from its own nodes, so that no tetrahedron
+    joins two bodies close together (its removal would leave the nodes beside the gap bare).
+    ``wall_flat``: the slivers of four boundary nodes flatter than :data:`_WALL_FLAT` too."""
+    sub = points[part]
+    tets = orient_positive(sub, node_relax.delaunay(sub, None if shift is None else shift[part], where)
+                           .astype(np.int64))
+    vol = tet_volumes(sub, tets)
+    on_wall = np.all(kind[part][tets] == 1, axis=1)
+    centroid = sub[tets].mean(axis=1)
+    if body is False:
+        inside = container.contains(centroid)
+    else:
+        inside = bodies_of(container.wall.vertices, container.wall.triangles, centroid)[1] == body
+    flat = vol <= _CARVE_FLAT * vol.mean()
+    if wall_flat:
+        flat |= on_wall & (vol < _WALL_FLAT * longest_edges(sub, tets) ** 3)
+    return part[tets[~flat & inside]]
 
 
 def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray, wall: geometry.Wall) -> np.ndarray:

@@ -146,7 +146,7 @@ def mesh_on_nodes(
     points: (N, 3); triangles: (T, 3) indices into ``points``, a closed conforming surface;
     triangle_surface: (T,) surface tag of each triangle; embedded: (K,) indices of the interior
     nodes; triangle_body (T,) and embedded_body (K,): the body (from 0) of each triangle and
-    node, where the surface is several bodies apart (:func:`packmesh.tetra.bodies`; default one
+    node, where the surface is several bodies apart (:func:`packmesh.bodies.bodies`; default one
     body). gmsh meshes the volume of each body's surface loop with its interior nodes embedded
     and a mesh size so large that it refines nothing; with ``optimize`` its tetrahedron optimiser
     then runs (edge and face swaps only). Returns (raw mesh, optimised mesh or None). Raises

@@ -40,7 +40,7 @@ from .errors import GeometryError, InputError
 from .geometry import Container, Wall
 from .metrics.nodes import voronoi_candidates
 from .surface import close_representatives
-from .surface_flips import delaunay_flips
+from .surface_flips import delaunay_flips, inside_triangles
 from .wall_projection import edge_projector, wall_projector
 
 BOUNDARY_NODES = ("interior", "wall", "thinned")
@@ -113,6 +113,8 @@ _FEATURE_TOLERANCE = 0.1
 _NEAR_WALL = 0.25
 # Boundary nodes closer than this many spacings after their relaxation are one node.
 _COINCIDENT = 0.1
+# An internal node outside the mended gmsh triangles goes this many spacings inside them.
+_INSIDE_CHORDS = 0.1
 # The report's ``triangles`` of a node set whose surface triangles are its carved Delaunay faces,
 # and (followed by the flips and the reason) of one whose carve did not close.
 CARVED = "Delaunay, carved to the container"
@@ -324,8 +326,11 @@ def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.nd
         if len(nodes.triangles) == 0:
             return replace(nodes, info={**nodes.info, "triangles": f"none ({exc})"})
         faces, flips = delaunay_flips(nodes.points, nodes.triangles, container.wall, d)
-        return replace(nodes, triangles=faces, triangle_surface=face_surfaces(nodes.points, faces, container.wall, d),
-                       info={**nodes.info, "triangles": f"{GMSH_FLIPPED} ({flips} flips; {exc})"})
+        points, moved = inside_triangles(nodes.points, nodes.kind, faces, _INSIDE_CHORDS * d)
+        return replace(nodes, points=points, triangles=faces,
+                       triangle_surface=face_surfaces(points, faces, container.wall, d),
+                       info={**nodes.info, "triangles": f"{GMSH_FLIPPED} ({flips} flips; {exc})",
+                             "n_moved_inside_triangles": moved})
     return replace(nodes, triangles=faces, triangle_surface=tags,
                    info={**nodes.info, "triangles": CARVED})
 

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import _lazy, export, geometry, gmsh_adapter
+from .bodies import bodies
 from .carve import carved_surface, unshared_edges
 from .errors import GeometryError, GmshTimeoutError, InputError
 from .tet_quality import (
@@ -196,57 +197,6 @@ def check_nodes(points: np.ndarray, kind: np.ndarray, triangles: np.ndarray, whe
     if unshared:
         raise InputError(f"{where}: the boundary triangles are not a closed manifold surface "
                          f"({unshared} edges not shared by exactly two)")
-
-
-def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Which body each of the (T, 3) outward ``triangles`` and each ``interior`` node (K,) belongs to:
-    ((T,), (K,)) body numbers from 0.
-
-    A body is one outer shell (a vertex-connected part of the surface enclosing positive volume)
-    with the cavities (shells of negative volume) that it encloses most tightly; a node belongs to
-    the innermost outer shell around it. gmsh meshes each body as a volume of its own: one volume
-    bounded by shells that lie apart has no single surface loop. GeometryError for an interior
-    node outside every outer shell or inside a cavity, and for a cavity in no outer shell."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    from .surface import shell_volumes
-
-    edges = triangles[:, [0, 1, 1, 2]].reshape(-1, 2)
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(points), len(points)))
-    _, vertex_shell = connected_components(graph, directed=False)
-    _, shell = np.unique(vertex_shell[triangles[:, 0]], return_inverse=True)
-    volume = shell_volumes(points, triangles, shell)
-    outer = np.flatnonzero(volume > 0.0)
-    if len(volume) == 1:
-        return np.zeros(len(triangles), np.int64), np.zeros(len(interior), np.int64)
-    by_shell = np.argsort(shell, kind="stable")
-    first_vertex = triangles[by_shell[np.searchsorted(shell[by_shell], np.arange(len(volume)))], 0]
-    queries = np.concatenate([points[interior], points[first_vertex]])
-    owner = np.full(len(queries), -1, dtype=np.int64)
-    for b in np.argsort(-np.abs(volume)):  # innermost last, so it wins
-        tri = triangles[shell == b]
-        corners = points[tri.ravel()]
-        # only points in the shell's bounding box can be inside it (a file of many small bodies)
-        near = np.flatnonzero(np.all((queries >= corners.min(axis=0)) & (queries <= corners.max(axis=0)), axis=1))
-        near = near[near != len(interior) + b]  # a shell's own vertex is on it, not inside
-        if len(near) == 0:
-            continue
-        inside = geometry._RayLocator(points, tri, signed=False).winding(queries[near]) % 2 == 1
-        owner[near[inside]] = b
-    node_owner, shell_owner = owner[: len(interior)], owner[len(interior):]
-    shell_owner[outer] = outer
-    if np.any(shell_owner < 0) or np.any(volume[shell_owner] < 0.0):
-        raise GeometryError("a cavity of the boundary triangles (a shell of negative volume) lies in no outer shell")
-    bad = (node_owner < 0) | (volume[node_owner] < 0.0)
-    if np.any(bad):
-        k = int(interior[np.argmax(bad)])
-        where = "outside every shell" if node_owner[np.argmax(bad)] < 0 else "in a cavity"
-        raise GeometryError(f"interior node {k} at {points[k].tolist()} lies {where} of the boundary triangles")
-    _, body = np.unique(outer, return_inverse=True)
-    index = np.full(len(volume), -1, dtype=np.int64)
-    index[outer] = body
-    return index[shell_owner[shell]], index[node_owner]
 
 
 def outside_tetrahedra(points: np.ndarray, tets: np.ndarray, wall: geometry.Wall) -> tuple[int, float, float]:

@@ -58,5 +58,42 @@ def test_corpus_file_packs_or_is_refused(path):
     points = result.cloud()["points"]
     close = cKDTree(points).query_pairs(1e-6 * float(np.linalg.norm(np.ptp(points, axis=0))))
     assert not close, f"{len(close)} pairs of coincident nodes"
+    # and its internal nodes inside its own surface triangles, where it has them (tetra meshes inside those)
+    faces, kind = result.container_arrays()["boundary_triangles"], result.cloud()["kind"]
+    if len(faces):
+        inside = winding_numbers(points, faces, points[kind != 1])
+        assert np.all(np.abs(inside) > 0.5), f"{int(np.sum(np.abs(inside) <= 0.5))} internal nodes outside"
     if rep["converged"]:
         assert 0.40 < rep["packing_density"] < 0.66
+
+
+MULTIBODY = next((p for p in FILES if p.name == "multibody.stl"), None)
+
+
+@pytest.mark.skipif(MULTIBODY is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
+def test_multibody_with_thinned_boundary_nodes_is_tetrahedralised():
+    """multibody.stl's two bodies with their boundary spheres thinned (no triangles: the surface
+    is carved): a fan of slivers on one of its flat faces, cut in part by the flatness bound,
+    pinched the carved surface along two edges; carved away whole, it meshes, every node used,
+    the volume whole, no tetrahedron outside and none flat."""
+    packing = packmesh.pack(MULTIBODY, 1000, seed=0, boundary_nodes="thinned")
+    mesh = packmesh.mesh_packing(packing)
+    assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
+    assert mesh.report["volume_error"] == pytest.approx(0.0, abs=1e-3)
+    assert mesh.report["n_outside"] == 0 and mesh.report["min_dihedral"] > 10.0
+
+
+TORUS = next((p for p in FILES if p.name == "torus.STL"), None)
+
+
+@pytest.mark.skipif(TORUS is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
+def test_torus_default_nodes_lie_inside_their_mended_triangles_and_mesh():
+    """torus.STL at -n 1000: the carve does not close, so the node set ships gmsh's triangles
+    mended by flips, chords that cut inside the thin ring's curved wall; the internal nodes that
+    lay between chord and wall are moved inside, and the mesh uses every node."""
+    packing = packmesh.pack(TORUS, 1000, seed=0)
+    nodes = packing.nodes
+    assert nodes.info["triangles"].startswith("gmsh") and nodes.info["n_moved_inside_triangles"] > 0
+    mesh = packmesh.mesh_packing(packing)
+    assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
+    assert mesh.report["n_outside"] == 0

@@ -5,7 +5,7 @@ import pytest
 from conftest import box_surface
 
 import packmesh
-from packmesh import carve
+from packmesh import carve, surface_flips
 from packmesh.geometry import Wall
 from packmesh.surface_flips import _angle, delaunay_flips
 
@@ -103,3 +103,18 @@ def test_no_flip_cuts_across_a_crease():
     assert flips == 0 and np.array_equal(out, tri)
     empty, none = delaunay_flips(points, np.zeros((0, 3), np.int64), box, 0.5)
     assert none == 0 and empty.shape == (0, 3)
+
+
+def test_internal_nodes_outside_the_triangles_go_inside():
+    """An internal node beyond a face of a closed surface goes to the margin inside the nearest
+    face, along its inward normal; nodes inside and boundary nodes stay where they are."""
+    corners, triangles = box_surface([0, 0, 0], [1, 1, 1])
+    nodes = np.array([[0.5, 0.4, 1.05], [0.5, 0.5, 0.5], [1.02, 0.3, 0.6]])
+    points = np.concatenate([corners, nodes])
+    kind = np.r_[np.ones(8, np.int8), np.zeros(3, np.int8)]
+    moved, count = surface_flips.inside_triangles(points, kind, triangles, 0.1)
+    assert count == 2
+    assert np.allclose(moved[8], [0.5, 0.4, 0.9]) and np.allclose(moved[10], [0.9, 0.3, 0.6])
+    assert np.array_equal(moved[:8], corners) and np.array_equal(moved[9], nodes[1])
+    again, none = surface_flips.inside_triangles(moved, kind, triangles, 0.1)
+    assert none == 0 and np.array_equal(again, moved)

@@ -11,7 +11,7 @@ import pytest
 from conftest import BRACKET_VOLUME, box_surface, inside_bracket, inside_cube
 
 import packmesh
-from packmesh import carve, cli, gmsh_adapter, tet_quality, tetra
+from packmesh import bodies, carve, cli, gmsh_adapter, tet_quality, tetra
 from packmesh.errors import GeometryError, InputError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -357,8 +357,10 @@ def test_carve_refuses_parts_that_touch_along_an_edge():
     big = np.flatnonzero(vol > vol.mean())
     a, b = next((p, q) for p in big for q in big if len(set(tets[p]) & set(tets[q])) == 2)
     chosen = points[tets[[a, b]]].mean(axis=1)
+    corners, triangles = box_surface([0, 0, 0], [1, 1, 1])  # one body around every point
+    wall = packmesh.geometry.Wall(corners, triangles.astype(np.int64), np.ones(len(triangles), np.int32))
     container = SimpleNamespace(contains=lambda c: np.any(np.linalg.norm(c[:, None] - chosen[None], axis=2) < 1e-12,
-                                                          axis=1), wall=None)  # no caps here to peel
+                                                          axis=1), wall=wall)
     kind = np.zeros(len(points), np.int8)
     kind[np.unique(tets[[a, b]])] = 1
     with pytest.raises(GeometryError, match="not a manifold surface"):
@@ -379,16 +381,16 @@ def test_bodies_of_nested_and_separate_shells():
     nodes = np.array([[0.25, 0.25, 0.25], [1.5, 1.5, 1.5], [4.5, 0.5, 0.5], [2.8, 0.2, 2.9]])
     points = np.concatenate([points, nodes])
     interior = np.arange(32, 36)
-    tri_body, node_body = tetra.bodies(points, triangles, interior)
+    tri_body, node_body = bodies.bodies(points, triangles, interior)
     shell_body = tri_body.reshape(4, 12)
     assert np.all(shell_body == shell_body[:, :1])  # each shell in one body
     outer, cavity, inner, apart = shell_body[:, 0]
     assert outer == cavity and len({outer, inner, apart}) == 3
     assert node_body.tolist() == [outer, inner, apart, outer]
     with pytest.raises(GeometryError, match="outside every shell"):
-        tetra.bodies(np.concatenate([points, [[3.5, 0.5, 0.5]]]), triangles, np.append(interior, 36))
+        bodies.bodies(np.concatenate([points, [[3.5, 0.5, 0.5]]]), triangles, np.append(interior, 36))
     with pytest.raises(GeometryError, match="in a cavity"):
-        tetra.bodies(np.concatenate([points, [[0.7, 0.7, 0.7]]]), triangles, np.append(interior, 36))
+        bodies.bodies(np.concatenate([points, [[0.7, 0.7, 0.7]]]), triangles, np.append(interior, 36))
 
 
 def test_bodies_apart_are_meshed_each(tmp_path):
@@ -403,6 +405,26 @@ def test_bodies_apart_are_meshed_each(tmp_path):
     assert mesh.report["n_outside"] == 0
     left = mesh.points[mesh.tets][:, :, 0] < 1.3
     assert np.all(left.all(axis=1) | ~left.any(axis=1))  # no tetrahedron spans the gap
+
+
+@pytest.mark.parametrize("gap", [0.02, 0.05])
+def test_thinned_bodies_close_together_are_carved_apart(tmp_path, gap):
+    """Two boxes a fraction of the spacing apart, their walls thinned boundary spheres (no
+    triangles, so the surface is carved from the Delaunay tetrahedra of each box's nodes): no
+    tetrahedron joins the boxes, the mesh uses every node and fills both boxes but for the hull's
+    cut at their edges."""
+    geo = tmp_path / "close.geo"
+    geo.write_text(f'SetFactory("OpenCASCADE");\nBox(1) = {{0, 0, 0, 1, 1, 1}};\n'
+                   f"Box(2) = {{{1 + gap}, 0, 0, 1, 1, 1}};\n")
+    packing = packmesh.pack(geo, n=300, seed=0, boundary_nodes="thinned")
+    mesh = packmesh.mesh_packing(packing)
+    assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
+    x = mesh.points[mesh.tets][:, :, 0]
+    assert np.all((x <= 1 + 1e-9).all(axis=1) | (x >= 1 + gap - 1e-9).all(axis=1))
+    # a thinned wall keeps no node on the boxes' edges and corners: the hull of its nodes cuts them
+    volume = tetra.tet_volumes(mesh.points, mesh.tets).sum()
+    assert 0.98 * 2.0 < volume <= 2.0 * (1 + 1e-9)
+    assert mesh.report["n_outside"] == 0
 
 
 def test_tetrahedra_across_the_wall_are_refused(cube):

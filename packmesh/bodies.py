@@ -1,0 +1,123 @@
+"""The bodies of a closed surface: its outer shells, each with the cavities it encloses, and
+which body each node of a node set lies in.
+
+gmsh meshes each body as a volume of its own (one volume bounded by shells that lie apart has
+no single surface loop), and a carve of the Delaunay tetrahedra of all nodes keeps no
+tetrahedron that joins two bodies (two bodies close together would otherwise touch along a
+wedge of it, which is no manifold surface).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import geometry
+from .errors import GeometryError
+
+
+def _shells(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The shells (vertex-connected parts) of the (T, 3) ``triangles`` on (N, 3) ``points``: the
+    shell of each triangle (T,) and each shell's signed volume (S,)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from .surface import shell_volumes
+
+    edges = triangles[:, [0, 1, 1, 2]].reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(points), len(points)))
+    _, vertex_shell = connected_components(graph, directed=False)
+    _, shell = np.unique(vertex_shell[triangles[:, 0]], return_inverse=True)
+    return shell, shell_volumes(points, triangles, shell)
+
+
+def _innermost(points: np.ndarray, triangles: np.ndarray, shell: np.ndarray, volume: np.ndarray,
+               queries: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """(Q,) the innermost shell around each of the (Q, 3) ``queries`` (-1: none), a query never
+    inside its ``own`` shell (Q,) (-1: none; a shell's own vertex lies on it)."""
+    owner = np.full(len(queries), -1, dtype=np.int64)
+    for b in np.argsort(-np.abs(volume)):  # innermost last, so it wins
+        tri = triangles[shell == b]
+        corners = points[tri.ravel()]
+        # only points in the shell's bounding box can be inside it (a file of many small bodies)
+        near = np.flatnonzero(np.all((queries >= corners.min(axis=0)) & (queries <= corners.max(axis=0)), axis=1))
+        near = near[own[near] != b]
+        if len(near) == 0:
+            continue
+        inside = geometry._RayLocator(points, tri, signed=False).winding(queries[near]) % 2 == 1
+        owner[near[inside]] = b
+    return owner
+
+
+def bodies_of(points: np.ndarray, triangles: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which body each of the (T, 3) outward ``triangles`` on (N, 3) ``points`` and each of the
+    (Q, 3) ``queries`` belongs to: ((T,), (Q,)) body numbers from 0, -1 for a query outside
+    every outer shell or inside a cavity.
+
+    A body is one outer shell (a vertex-connected part of the surface enclosing positive volume)
+    with the cavities (shells of negative volume) that it encloses most tightly; a point belongs
+    to the innermost outer shell around it. GeometryError for a cavity in no outer shell."""
+    shell, volume = _shells(points, triangles)
+    if len(volume) == 1:
+        return np.zeros(len(triangles), np.int64), np.zeros(len(queries), np.int64)
+    by_shell = np.argsort(shell, kind="stable")
+    first_vertex = triangles[by_shell[np.searchsorted(shell[by_shell], np.arange(len(volume)))], 0]
+    own = np.concatenate([np.full(len(queries), -1), np.arange(len(volume))])
+    owner = _innermost(points, triangles, shell, volume, np.concatenate([queries, points[first_vertex]]), own)
+    point_owner, shell_owner = owner[: len(queries)], owner[len(queries):]
+    outer = np.flatnonzero(volume > 0.0)
+    shell_owner[outer] = outer
+    if np.any(shell_owner < 0) or np.any(volume[shell_owner] < 0.0):
+        raise GeometryError("a cavity of the boundary triangles (a shell of negative volume) lies in no outer shell")
+    _, body = np.unique(outer, return_inverse=True)
+    index = np.full(len(volume) + 1, -1, dtype=np.int64)  # index[-1]: outside every shell
+    index[outer] = body
+    return index[shell_owner[shell]], index[point_owner]
+
+
+def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which body (:func:`bodies_of`) each of the (T, 3) outward ``triangles`` and each
+    ``interior`` node (K,) of the (N, 3) ``points`` belongs to: ((T,), (K,)) body numbers from 0.
+    gmsh meshes each body as a volume of its own: one volume bounded by shells that lie apart has
+    no single surface loop. GeometryError for an interior node outside every outer shell or
+    inside a cavity, and for a cavity in no outer shell."""
+    triangle_body, node_body = bodies_of(points, triangles, points[interior])
+    if np.any(node_body < 0):
+        k = int(interior[np.argmax(node_body < 0)])
+        shell, volume = _shells(points, triangles)
+        own = np.full(1, -1)
+        where = ("outside every shell" if _innermost(points, triangles, shell, volume, points[k:k + 1], own)[0] < 0
+                 else "in a cavity")
+        raise GeometryError(f"interior node {k} at {points[k].tolist()} lies {where} of the boundary triangles")
+    return triangle_body, node_body
+
+
+def node_bodies(wall: geometry.Wall, points: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """(N,) the body of the closed ``wall`` (:func:`bodies_of`) that each of the (N, 3)
+    ``points`` lies in: a boundary node (``kind`` 1) that of its nearest wall triangle, an
+    interior node the innermost outer shell around it (-1: outside every one, or in a cavity)."""
+    from .wall_projection import wall_projector
+
+    interior = np.flatnonzero(kind != 1)
+    triangle_body, interior_body = bodies_of(wall.vertices, wall.triangles, points[interior])
+    label = np.zeros(len(points), dtype=np.int64)
+    if triangle_body.max(initial=0) == 0:
+        label[interior] = interior_body
+        return label
+    label[interior] = interior_body
+    on = np.flatnonzero(kind == 1)
+    if len(on) > 1:
+        # boundary nodes lie on the wall within its sagitta, far less than their spacing
+        reach = float(np.median(cKDTree(points[on]).query(points[on], k=2)[0][:, 1]))
+        _, which = wall_projector(wall, points[on], reach)(points[on])
+        lost = which < 0
+        if lost.any():  # farther off the wall than that: a triangle of the nearest wall vertex
+            _, vertex = cKDTree(wall.vertices).query(points[on[lost]])
+            first = np.zeros(len(wall.vertices), dtype=np.int64)
+            for k in range(3):
+                first[wall.triangles[:, k]] = np.arange(len(wall.triangles))
+            which[lost] = first[vertex]
+        label[on] = triangle_body[which]
+    elif len(on):
+        label[on] = triangle_body[0]
+    return label
