@@ -18,7 +18,19 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import NoReturn, TextIO
 
-from . import __version__, export, geometry, metrics, node_export, periodic_cli, pipeline, smooth_cli, tetra_cli, worker
+from . import (
+    __version__,
+    export,
+    geometry,
+    metrics,
+    node_export,
+    periodic_cli,
+    pipeline,
+    smooth_cli,
+    stopping,
+    tetra_cli,
+    worker,
+)
 from .cli_args import box_type as _box_type
 from .cli_args import positive_float as _positive_float
 from .cli_args import positive_int as _positive_int
@@ -404,32 +416,6 @@ def _cmd_quality(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Stopped(BaseException):
-    """SIGTERM or SIGHUP, raised where the program is, so that every cleanup (the gmsh worker,
-    a half-written output's temporary file) runs on the way out."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _on_stop(signum: int, frame) -> None:
-    # one cleanup: a second signal must not cut the first one's short
-    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
-        signal.signal(sig, signal.SIG_IGN)
-    if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-    raise _Stopped(signum)
-
-
-def _install_handlers() -> dict:
-    """Handlers for SIGTERM, SIGHUP and SIGINT; the previous ones, to restore (none off the main thread)."""
-    try:
-        return {sig: signal.signal(sig, _on_stop) for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
-    except ValueError:
-        return {}
-
-
 def _check_pack_sizes(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Usage errors of the size options: one of -n, --radius, --size, --psd is needed, and
     --radius (the size of equal spheres) goes with neither --size nor --psd. A periodic box
@@ -455,7 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "pack":
         _check_pack_sizes(parser, args)
-    previous = _install_handlers()
+    previous = stopping.install()
     try:
         commands = {"pack": _cmd_pack, "info": _cmd_info, "tetra": _cmd_tetra, "quality": _cmd_quality}
         return commands[args.command](args)
@@ -465,15 +451,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("packmesh: interrupted", file=sys.stderr)
         return 130
-    except _Stopped as exc:
+    except stopping.Stopped as exc:
         print(f"packmesh: stopped by {signal.Signals(exc.signum).name}", file=sys.stderr)
         return 128 + exc.signum
     except MemoryError:
         print("packmesh: error: out of memory", file=sys.stderr)
         return 1
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        stopping.restore(previous)
 
 
 if __name__ == "__main__":

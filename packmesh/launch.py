@@ -13,19 +13,10 @@ import signal
 import sys
 from collections.abc import Sequence
 
+from . import stopping
+
 # The commands whose first step is a gmsh call in the worker.
 _GMSH_COMMANDS = ("pack", "info", "tetra")
-_SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
-
-
-class _Stopped(BaseException):
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _on_stop(signum: int, frame) -> None:
-    raise _Stopped(signum)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -37,7 +28,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli_main(args)
     from . import worker
 
-    previous = {sig: signal.signal(sig, _on_stop) for sig in _SIGNALS}
+    previous = stopping.install()
     try:
         try:
             worker.shared().start()
@@ -46,11 +37,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             # cli_main installs its own handlers over these once it has parsed the command line,
             # and restores these after: a signal before the one or after the other lands here
             return cli_main(args)
-        except _Stopped as exc:
+        except KeyboardInterrupt:
             worker.shutdown()
-            name = "interrupted" if exc.signum == signal.SIGINT else f"stopped by {signal.Signals(exc.signum).name}"
-            print(f"packmesh: {name}", file=sys.stderr)
-            return 130 if exc.signum == signal.SIGINT else 128 + exc.signum
+            print("packmesh: interrupted", file=sys.stderr)
+            return 130
+        except stopping.Stopped as exc:
+            worker.shutdown()
+            print(f"packmesh: stopped by {signal.Signals(exc.signum).name}", file=sys.stderr)
+            return 128 + exc.signum
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        stopping.restore(previous)
