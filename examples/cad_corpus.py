@@ -9,7 +9,8 @@ mean coordination of the others, seconds, and the reason of a refusal; writes a 
 adds the bundled ``geometries/`` parts; ``--boundary-nodes`` chooses the node set written (the
 default: packmesh's); ``--tet`` also meshes each packed node set (``packmesh.mesh_packing``) and
 adds its smallest dihedral angle, volume error and centroids outside the wall (within the
-tolerance), or the one-line reason it is refused. A "packed" row has passed packmesh's checks after
+tolerance), or the one-line reason it is refused (its rows' seconds then include the mesh; the
+JSON's ``seconds_packing`` is the packing alone). A "packed" row has passed packmesh's checks after
 packing: every centre inside by two independent inside tests, a possible density.
 """
 
@@ -61,6 +62,7 @@ def run_one(path: Path, n: int, seed: int = 0, size: str | None = None, boundary
                    z_loaded=float(z[loaded].mean()) if loaded.any() else None, n_outside=rep["n_outside"],
                    repairs=rep["repairs"], reason="")
         if tet:
+            row["seconds_packing"] = round(time.perf_counter() - t0, 2)
             row["mesh"] = mesh_row(result, path)
     except PackmeshError as exc:
         reason = str(exc).splitlines()[0].replace(str(path), path.name)
@@ -82,6 +84,8 @@ def mesh_row(result, path: Path) -> dict:
 
 
 def mesh_text(mesh: dict | None) -> str:
+    """A row's mesh cell: the smallest dihedral angle, volume error and centroids outside, or the
+    refusal."""
     if mesh is None:
         return "-"
     if "refused" in mesh:
@@ -114,7 +118,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--files", nargs="*", help="only these file names")
     ap.add_argument("--size", default=None, help="a size spec for every run (e.g. auto)")
     ap.add_argument("--geometries", action="store_true", help="also the bundled geometries/ parts")
-    ap.add_argument("--boundary-nodes", default=None, help="the node set written (wall, interior, thinned)")
+    ap.add_argument("--boundary-nodes", default=None, choices=("wall", "interior", "thinned"),
+                    help="the node set written (default: packmesh's)")
     ap.add_argument("--tet", action="store_true", help="also mesh each packed node set")
     args = ap.parse_args(argv)
     corpus = args.corpus or find_corpus()

@@ -52,7 +52,8 @@ def _innermost(points: np.ndarray, triangles: np.ndarray, shell: np.ndarray, vol
 def bodies_of(points: np.ndarray, triangles: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Which body each of the (T, 3) outward ``triangles`` on (N, 3) ``points`` and each of the
     (Q, 3) ``queries`` belongs to: ((T,), (Q,)) body numbers from 0, -1 for a query outside
-    every outer shell or inside a cavity.
+    every outer shell or inside a cavity (of a surface of one shell, every query is in body 0:
+    the callers test the container's inside themselves).
 
     A body is one outer shell (a vertex-connected part of the surface enclosing positive volume)
     with the cavities (shells of negative volume) that it encloses most tightly; a point belongs
@@ -92,32 +93,34 @@ def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> t
     return triangle_body, node_body
 
 
-def node_bodies(wall: geometry.Wall, points: np.ndarray, kind: np.ndarray) -> np.ndarray:
-    """(N,) the body of the closed ``wall`` (:func:`bodies_of`) that each of the (N, 3)
-    ``points`` lies in: a boundary node (``kind`` 1) that of its nearest wall triangle, an
-    interior node the innermost outer shell around it (-1: outside every one, or in a cavity)."""
+def node_bodies(wall: geometry.Wall, points: np.ndarray, kind: np.ndarray) -> tuple[np.ndarray, int]:
+    """((N,), B): the body of the closed ``wall`` (:func:`bodies_of`) that each of the (N, 3)
+    ``points`` lies in, and the wall's number of bodies B. A boundary node (``kind`` 1) lies in
+    that of its nearest wall triangle, an interior node in the innermost outer shell around it
+    (-1: outside every one, or in a cavity; with one body, every node is in body 0)."""
     from .wall_projection import wall_projector
 
     interior = np.flatnonzero(kind != 1)
     triangle_body, interior_body = bodies_of(wall.vertices, wall.triangles, points[interior])
     label = np.zeros(len(points), dtype=np.int64)
-    if triangle_body.max(initial=0) == 0:
+    count = int(triangle_body.max(initial=0)) + 1
+    if count == 1:
         label[interior] = interior_body
-        return label
+        return label, 1
     label[interior] = interior_body
     on = np.flatnonzero(kind == 1)
+    which = np.full(len(on), -1, dtype=np.int64)
     if len(on) > 1:
         # boundary nodes lie on the wall within its sagitta, far less than their spacing
         reach = float(np.median(cKDTree(points[on]).query(points[on], k=2)[0][:, 1]))
         _, which = wall_projector(wall, points[on], reach)(points[on])
-        lost = which < 0
-        if lost.any():  # farther off the wall than that: a triangle of the nearest wall vertex
-            _, vertex = cKDTree(wall.vertices).query(points[on[lost]])
-            first = np.zeros(len(wall.vertices), dtype=np.int64)
-            for k in range(3):
-                first[wall.triangles[:, k]] = np.arange(len(wall.triangles))
-            which[lost] = first[vertex]
-        label[on] = triangle_body[which]
-    elif len(on):
-        label[on] = triangle_body[0]
-    return label
+    lost = which < 0
+    if lost.any():  # farther off the wall than that: a triangle of the nearest wall vertex that has one
+        used = np.unique(wall.triangles)
+        _, nearest = cKDTree(wall.vertices[used]).query(points[on[lost]])
+        first = np.zeros(len(wall.vertices), dtype=np.int64)
+        for k in range(3):
+            first[wall.triangles[:, k]] = np.arange(len(wall.triangles))
+        which[lost] = first[used[nearest]]
+    label[on] = triangle_body[which]
+    return label, count

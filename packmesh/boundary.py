@@ -180,8 +180,8 @@ def place_boundary(
             if not callable(ds):
                 raise GeometryError(f"{again} (sampled after the gmsh surface mesh failed: {exc})") from exc
             try:  # long triangles across the field, sampled at their finest spacing
-                checked = check_coverage(container, sample_surface(container, radius, ds, rng, spanned=True), ds,
-                                         passing)
+                spanned = sample_surface(container, radius, ds, rng, spanned=True)
+                checked = check_coverage(container, replace(spanned, method=SPANNED_METHOD), ds, passing)
             except GeometryError:
                 raise GeometryError(f"{again} (sampled after the gmsh surface mesh failed: {exc})") from exc
         return replace(checked, method=f"{checked.method} ({exc})")
@@ -338,8 +338,11 @@ def _meshed_boundary(container: Container, radius: Radius, d: Radius, reparametr
 # median spacing over exclusion distance.
 _CANDIDATES_PER_AREA = 10.0
 # A triangle whose corners' spacing falls below this share of its centroid's spans the field
-# (:func:`_face_candidates`).
+# (:func:`_face_candidates`; a fine spot inside a triangle but at none of its corners is not
+# seen: the field's finest parts lie along thin sections, which reach the triangles' corners).
 _SPANNED = 0.8
+# The method of a wall sampled again with its spanning triangles at their finest spacing.
+SPANNED_METHOD = "sampled, long triangles at their finest spacing"
 _NN_PER_EXCLUSION = 1.15
 
 

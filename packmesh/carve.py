@@ -55,17 +55,15 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
     enough for the interior nodes that lie next to it. ``shift`` (N, 3): a tiny displacement of
     the nodes for the triangulation only (qhull is faster off coplanar groups).
     """
-    body = node_bodies(container.wall, points, kind)
-    parts = [np.arange(len(points))] if body.max(initial=0) <= 0 else [np.flatnonzero(body == b)
-                                                                       for b in range(int(body.max()) + 1)]
-    faces = _carved_faces(points, kind, container, where, shift, parts, wall_flat=False)
+    tets, inside = _candidates(points, kind, container, where, shift)
+    faces = _carved_faces(points, kind, container, where, tets, inside, wall_flat=False)
     unshared = unshared_edges(faces)
     if unshared:
         # carved parts that touch along an edge: gmsh cannot mesh inside such a surface. Where a
         # fan of slivers on a flat face was cut (part of it flatter than _CARVE_FLAT), carving
         # every such sliver away closes it; on a curved wall those are caps, peeled with care.
         try:
-            faces = _carved_faces(points, kind, container, where, shift, parts, wall_flat=True)
+            faces = _carved_faces(points, kind, container, where, tets, inside, wall_flat=True)
         except GeometryError:
             faces = None
         if faces is None or unshared_edges(faces):
@@ -74,15 +72,46 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
     return faces
 
 
-def _carved_faces(points: np.ndarray, kind: np.ndarray, container, where: str, shift: np.ndarray | None,
-                  parts: list[np.ndarray], wall_flat: bool) -> np.ndarray:
-    """The boundary faces (F, 3) of the carved tetrahedra of each body's nodes ``parts`` (one
-    part: the container as a whole), caps peeled; ``wall_flat``: drop the slivers of four
-    boundary nodes as well (:data:`_WALL_FLAT`). GeometryError unless the faces join boundary
-    nodes only and use every one."""
-    tets = np.concatenate([_carved_tets(points, kind, container, where, shift, part, len(parts) > 1 and b, wall_flat)
-                           for b, part in enumerate(parts)])
-    faces = boundary_faces(_peel_caps(points, kind, tets, container.wall))
+def _candidates(points: np.ndarray, kind: np.ndarray, container, where: str,
+                shift: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The positive Delaunay tetrahedra (M, 4) of each body's own nodes (one body: of all nodes)
+    and whether each one's centroid lies inside the container, or inside its own body where
+    there are several (M,): so that no tetrahedron joins two bodies close together (removed
+    from one Delaunay of all nodes, it would leave the nodes beside the gap bare).
+    GeometryError for an interior node in no body and for a body of fewer than 4 nodes."""
+    body, count = node_bodies(container.wall, points, kind)
+    if count == 1:
+        tets = orient_positive(points, node_relax.delaunay(points, shift, where).astype(np.int64))
+        return tets, container.contains(points[tets].mean(axis=1))
+    if np.any(body < 0):
+        k = int(np.argmax(body < 0))
+        raise GeometryError(f"{where}: interior node {k} at {points[k].tolist()} lies in no body of the container")
+    groups, owner = [], []
+    for b in range(count):
+        part = np.flatnonzero(body == b)
+        if len(part) < 4:
+            raise GeometryError(f"{where}: body {b} of the container holds {len(part)} nodes, too few for a mesh")
+        sub = points[part]
+        tets = part[orient_positive(sub, node_relax.delaunay(sub, None if shift is None else shift[part], where)
+                                    .astype(np.int64))]
+        groups.append(tets)
+        owner.append(np.full(len(tets), b))
+    tets, owner = np.concatenate(groups), np.concatenate(owner)
+    # every body's centroids in one labelling: its shells are found once
+    return tets, bodies_of(container.wall.vertices, container.wall.triangles, points[tets].mean(axis=1))[1] == owner
+
+
+def _carved_faces(points: np.ndarray, kind: np.ndarray, container, where: str, tets: np.ndarray,
+                  inside: np.ndarray, wall_flat: bool) -> np.ndarray:
+    """The boundary faces (F, 3) of the candidate ``tets`` (M, 4) that are ``inside`` (M,) and
+    not flat, caps peeled; ``wall_flat``: without the slivers of four boundary nodes flatter than
+    :data:`_WALL_FLAT` either. GeometryError unless the faces join boundary nodes only and use
+    every one."""
+    vol = tet_volumes(points, tets)
+    flat = vol <= _CARVE_FLAT * vol.mean()
+    if wall_flat:
+        flat |= np.all(kind[tets] == 1, axis=1) & (vol < _WALL_FLAT * longest_edges(points, tets) ** 3)
+    faces = boundary_faces(_peel_caps(points, kind, tets[~flat & inside], container.wall))
     bad = int(np.count_nonzero(np.any(kind[faces] != 1, axis=1)))
     missing = int(np.count_nonzero(kind == 1) - len(np.unique(faces[np.all(kind[faces] == 1, axis=1)])))
     if bad or missing:
@@ -90,29 +119,6 @@ def _carved_faces(points: np.ndarray, kind: np.ndarray, container, where: str, s
                             f"Delaunay mesh carved to the container touch an interior node, {missing} boundary "
                             "nodes lie on none); the wall is sampled too coarsely for its interior nodes")
     return faces
-
-
-def _carved_tets(points: np.ndarray, kind: np.ndarray, container, where: str, shift: np.ndarray | None,
-                 part: np.ndarray, body: int | bool, wall_flat: bool = False) -> np.ndarray:
-    """(M, 4) the Delaunay tetrahedra of the nodes ``part`` (indices into the (N, 3) ``points``)
-    that are not flat and whose centroid lies inside the container, or (with ``body``, a number)
-    inside that body of it: each body is carved from its own nodes, so that no tetrahedron
-    joins two bodies close together (its removal would leave the nodes beside the gap bare).
-    ``wall_flat``: the slivers of four boundary nodes flatter than :data:`_WALL_FLAT` too."""
-    sub = points[part]
-    tets = orient_positive(sub, node_relax.delaunay(sub, None if shift is None else shift[part], where)
-                           .astype(np.int64))
-    vol = tet_volumes(sub, tets)
-    on_wall = np.all(kind[part][tets] == 1, axis=1)
-    centroid = sub[tets].mean(axis=1)
-    if body is False:
-        inside = container.contains(centroid)
-    else:
-        inside = bodies_of(container.wall.vertices, container.wall.triangles, centroid)[1] == body
-    flat = vol <= _CARVE_FLAT * vol.mean()
-    if wall_flat:
-        flat |= on_wall & (vol < _WALL_FLAT * longest_edges(sub, tets) ** 3)
-    return part[tets[~flat & inside]]
 
 
 def _peel_caps(points: np.ndarray, kind: np.ndarray, tets: np.ndarray, wall: geometry.Wall) -> np.ndarray:

@@ -167,7 +167,7 @@ def test_sampled_boundary_covers_long_triangles_across_a_graded_field(tmp_path, 
 
     monkeypatch.setattr(boundary, "_meshed_boundary", failed)  # the boundary falls back to both samples in turn
     placed = boundary.place_boundary(cube, rb, 0.5, np.random.default_rng(3))
-    assert placed.method.startswith("sampled") and "gmsh surface mesh failed" in placed.method
+    assert placed.method.startswith(boundary.SPANNED_METHOD) and "gmsh surface mesh failed" in placed.method
     boundary.check_coverage(cube, placed, d)
 
 

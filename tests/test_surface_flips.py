@@ -106,8 +106,9 @@ def test_no_flip_cuts_across_a_crease():
 
 
 def test_internal_nodes_outside_the_triangles_go_inside():
-    """An internal node beyond a face of a closed surface goes to the margin inside the nearest
-    face, along its inward normal; nodes inside and boundary nodes stay where they are."""
+    """An internal node beyond a face of a closed surface goes to the margin past the nearest
+    point of the surface, along the way to it; nodes inside and boundary nodes stay where they
+    are."""
     corners, triangles = box_surface([0, 0, 0], [1, 1, 1])
     nodes = np.array([[0.5, 0.4, 1.05], [0.5, 0.5, 0.5], [1.02, 0.3, 0.6]])
     points = np.concatenate([corners, nodes])
@@ -118,3 +119,8 @@ def test_internal_nodes_outside_the_triangles_go_inside():
     assert np.array_equal(moved[:8], corners) and np.array_equal(moved[9], nodes[1])
     again, none = surface_flips.inside_triangles(moved, kind, triangles, 0.1)
     assert none == 0 and np.array_equal(again, moved)
+    # beyond an edge: towards the edge, inside both its faces (along one face's normal it would
+    # land on the other face's plane)
+    edge = np.concatenate([corners, [[1.05, 0.5, 1.05]]])
+    moved, count = surface_flips.inside_triangles(edge, np.r_[np.ones(8, np.int8), 0], triangles, 0.1)
+    assert count == 1 and np.allclose(moved[8], [1 - 0.1 / 2**0.5, 0.5, 1 - 0.1 / 2**0.5])

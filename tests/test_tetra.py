@@ -357,7 +357,7 @@ def test_carve_refuses_parts_that_touch_along_an_edge():
     big = np.flatnonzero(vol > vol.mean())
     a, b = next((p, q) for p in big for q in big if len(set(tets[p]) & set(tets[q])) == 2)
     chosen = points[tets[[a, b]]].mean(axis=1)
-    corners, triangles = box_surface([0, 0, 0], [1, 1, 1])  # one body around every point
+    corners, triangles = box_surface([0, 0, 0], [1, 1, 1])  # one body around every point, far from the caps
     wall = packmesh.geometry.Wall(corners, triangles.astype(np.int64), np.ones(len(triangles), np.int32))
     container = SimpleNamespace(contains=lambda c: np.any(np.linalg.norm(c[:, None] - chosen[None], axis=2) < 1e-12,
                                                           axis=1), wall=wall)
@@ -391,6 +391,26 @@ def test_bodies_of_nested_and_separate_shells():
         bodies.bodies(np.concatenate([points, [[3.5, 0.5, 0.5]]]), triangles, np.append(interior, 36))
     with pytest.raises(GeometryError, match="in a cavity"):
         bodies.bodies(np.concatenate([points, [[0.7, 0.7, 0.7]]]), triangles, np.append(interior, 36))
+
+
+def test_carve_refuses_a_body_without_nodes_and_a_node_in_no_body():
+    """The carve of a container of two boxes apart, each body from its own nodes: a node set
+    with no nodes in one box, or with an interior node between the boxes, is refused in one
+    line (a packmesh error, not qhull's)."""
+    from types import SimpleNamespace
+
+    shells = [box_surface([0, 0, 0], [1, 1, 1]), box_surface([2, 0, 0], [3, 1, 1])]
+    wall = packmesh.geometry.Wall(np.concatenate([c for c, _ in shells]),
+                                  np.concatenate([t + 8 * k for k, (_, t) in enumerate(shells)]).astype(np.int64),
+                                  np.ones(24, np.int32))
+    container = SimpleNamespace(wall=wall, contains=lambda c: np.ones(len(c), bool))
+    first = np.concatenate([shells[0][0], [[0.5, 0.5, 0.5]]])
+    kind = np.r_[np.ones(8, np.int8), 0]
+    with pytest.raises(GeometryError, match="body 1 of the container holds 0 nodes"):
+        carve.carved_surface(first, kind, container, "one box empty")
+    both = np.concatenate([shells[0][0], shells[1][0], [[0.5, 0.5, 0.5], [1.5, 0.5, 0.5]]])
+    with pytest.raises(GeometryError, match="lies in no body"):
+        carve.carved_surface(both, np.r_[np.ones(16, np.int8), 0, 0], container, "between the boxes")
 
 
 def test_bodies_apart_are_meshed_each(tmp_path):
