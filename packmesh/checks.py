@@ -160,15 +160,18 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
     factors = 2.0 ** (-np.arange(1, 241) / 48.0)  # down to 1/32 in steps of 1.5 %
     fits = [f for f in factors
             if trapped_share(t, a, facing, f * r_b, container.volume, _FIT_RADII) <= 0.5 * MAX_REMOVED_SHARE]
-    more = f"-n {math.ceil(n / fits[0] ** 3)} or more" if fits and n_given else None
+    fits_n = math.ceil(n / fits[0] ** 3) if fits and n_given else None
+    more = f"-n {fits_n} or more" if fits_n else None
     if local:
         need = bound * float(np.median(r_b[slab] if slab.any() else r_b))
         fit = (f"sizes {fits[0]:.2g} times these or less ({more}) would fit" if more else
                f"sizes {fits[0]:.2g} times these or less would fit" if fits else "no smaller sizes fit")
-        raise GeometryError(
+        refusal = GeometryError(
             f"{container.source}: too thin for the local sphere sizes: {where}{trapped} (a sphere needs "
             f"{need:.3g}, {bound:.1f} local radii, between the wall layers); {fit}"
         )
+        refusal.fits_n = fits_n  # the count named, for thick_enough to choose between two refusals
+        raise refusal
     fit = (f"spheres of radius {fits[0] * radius:.3g} or less ({more}) would fit, or --size auto grades them"
            if more else "--size auto grades the spheres to the slabs")
     raise GeometryError(
@@ -181,7 +184,8 @@ def thick_enough(container, plan, rng: np.random.Generator, replan):
     """``plan`` (a :class:`~packmesh.sizing.SizePlan`) if its slabs hold its spheres
     (:func:`check_thickness`), else ``replan(fallback)``, the plan of its size field's fallback,
     if that one's do (``auto`` at a fixed n, see :func:`packmesh.feature_size.auto_field`); else
-    the first refusal. The checks draw from children of ``rng``: its own stream is unchanged."""
+    the refusal of the two that names the smaller n that fits. The checks draw from children of
+    ``rng``: its own stream is unchanged."""
     try:
         check_thickness(container, plan.n, plan.boundary_radius(), rng.spawn(1)[0], n_given=not plan.n_estimated)
         return plan
@@ -192,8 +196,10 @@ def thick_enough(container, plan, rng: np.random.Generator, replan):
         other = replan(fallback)
         try:
             check_thickness(container, other.n, other.boundary_radius(), rng.spawn(1)[0])
-        except GeometryError:
-            raise first from None
+        except GeometryError as second:
+            # the refusal that names the smaller count that fits (the floor's where neither names one)
+            ours, theirs = getattr(first, "fits_n", None), getattr(second, "fits_n", None)
+            raise (second if theirs is not None and (ours is None or theirs < ours) else first) from None
         return other
 
 

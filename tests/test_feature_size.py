@@ -215,8 +215,8 @@ def test_angle_block_at_too_small_an_n_is_refused_before_packing_with_the_n_that
     """At -n 1000 neither of angle_block's auto fields (the finest sections floored, or every
     thin section coarsened together) holds its slabs (about 3.4 local radii thick) without
     trapping more spheres than a run may remove: the thickness check refuses it in one line,
-    naming an n above 1000, before any boundary sphere is placed; at the n it names, the check
-    passes."""
+    naming an n above 1000 (the smaller of the two fields' counts), before any boundary sphere is
+    placed; at the n it names, one of the two passes."""
     import packmesh
     from packmesh import checks, pipeline
     from packmesh.errors import GeometryError
@@ -228,8 +228,15 @@ def test_angle_block_at_too_small_an_n_is_refused_before_packing_with_the_n_that
     suggested = int(msg.split("(-n ")[1].split(" ")[0])
     assert suggested > 1000
     container = geometry.load(ANGLE_BLOCK)
-    plan = pipeline.plan_sizes(container, suggested, None, "auto", None, 0.64)
-    checks.check_thickness(container, plan.n, plan.boundary_radius(), np.random.default_rng(0))
+    floored = pipeline.plan_sizes(container, 1000, None, "auto", None, 0.64)
+    with pytest.raises(GeometryError) as alone:
+        checks.check_thickness(container, 1000, floored.boundary_radius(), np.random.default_rng(0))
+    assert suggested <= alone.value.fits_n  # the smaller of the two fields' counts
+
+    def replan(field):
+        return pipeline.plan_sizes(container, suggested, None, field, None, 0.64)
+
+    assert checks.thick_enough(container, replan("auto"), np.random.default_rng(0), replan).n == suggested
 
 
 @pytest.mark.skipif(ANGLE_BLOCK is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
