@@ -103,11 +103,10 @@ def node_bodies(wall: geometry.Wall, points: np.ndarray, kind: np.ndarray) -> tu
     interior = np.flatnonzero(kind != 1)
     triangle_body, interior_body = bodies_of(wall.vertices, wall.triangles, points[interior])
     label = np.zeros(len(points), dtype=np.int64)
+    label[interior] = interior_body
     count = int(triangle_body.max(initial=0)) + 1
     if count == 1:
-        label[interior] = interior_body
         return label, 1
-    label[interior] = interior_body
     on = np.flatnonzero(kind == 1)
     which = np.full(len(on), -1, dtype=np.int64)
     if len(on) > 1:

@@ -7,6 +7,7 @@ achieved median to within about 1 % of the target spacing.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -177,12 +178,12 @@ def place_boundary(
         try:
             checked = check_coverage(container, sample_surface(container, radius, ds, rng), ds, passing)
         except GeometryError as again:
-            if not callable(ds):
-                raise GeometryError(f"{again} (sampled after the gmsh surface mesh failed: {exc})") from exc
-            try:  # long triangles across the field, sampled at their finest spacing
-                spanned = sample_surface(container, radius, ds, rng, spanned=True)
-                checked = check_coverage(container, replace(spanned, method=SPANNED_METHOD), ds, passing)
-            except GeometryError:
+            checked = None
+            if callable(ds):  # long triangles across the field, sampled at their finest spacing
+                spanned = replace(sample_surface(container, radius, ds, rng, spanned=True), method=SPANNED_METHOD)
+                with contextlib.suppress(GeometryError):
+                    checked = check_coverage(container, spanned, ds, passing)
+            if checked is None:
                 raise GeometryError(f"{again} (sampled after the gmsh surface mesh failed: {exc})") from exc
         return replace(checked, method=f"{checked.method} ({exc})")
 
@@ -356,20 +357,19 @@ def _face_candidates(
     field, whose fine end the centroid's spacing leaves bare) is drawn at the finest of them,
     each of its points kept with the probability (finest / local)^2."""
     mid = at(spacing, c.mean(axis=1))
-    spans = np.zeros(0, np.int64)
-    density = mid
+    spans, density = None, mid
     if spanned and callable(spacing):
         finest = np.minimum(mid, np.min([at(spacing, c[:, k]) for k in range(3)], axis=0))
-        spans = np.flatnonzero(finest < _SPANNED * mid)
-        density = np.where(finest < _SPANNED * mid, finest, mid)
+        spans = finest < _SPANNED * mid
+        density = np.where(spans, finest, mid)
     m = rng.poisson(area * _CANDIDATES_PER_AREA / density**2)
     f_idx = np.repeat(np.arange(len(area)), m)
     a, b = rng.random((2, len(f_idx)))
     flip = a + b > 1.0
     a, b = np.where(flip, 1.0 - a, a), np.where(flip, 1.0 - b, b)
     f_pts = c[f_idx, 0] + a[:, None] * (c[f_idx, 1] - c[f_idx, 0]) + b[:, None] * (c[f_idx, 2] - c[f_idx, 0])
-    if len(spans):
-        drawn = np.flatnonzero(np.isin(f_idx, spans))
+    if spans is not None and spans.any():
+        drawn = np.flatnonzero(spans[f_idx])
         keep = np.ones(len(f_idx), dtype=bool)
         keep[drawn] = rng.random(len(drawn)) < (density[f_idx[drawn]] / at(spacing, f_pts[drawn])) ** 2
         f_idx, f_pts = f_idx[keep], f_pts[keep]

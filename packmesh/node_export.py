@@ -326,7 +326,7 @@ def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.nd
         if len(nodes.triangles) == 0:
             return replace(nodes, info={**nodes.info, "triangles": f"none ({exc})"})
         faces, flips = delaunay_flips(nodes.points, nodes.triangles, container.wall, d)
-        points, moved = inside_triangles(nodes.points, nodes.kind, faces, _INSIDE_CHORDS * d)
+        points, moved = inside_triangles(nodes.points, nodes.kind, faces, _INSIDE_CHORDS * d, d)
         return replace(nodes, points=points, triangles=faces,
                        triangle_surface=face_surfaces(points, faces, container.wall, d),
                        info={**nodes.info, "triangles": f"{GMSH_FLIPPED} ({flips} flips; {exc})",

@@ -123,39 +123,31 @@ def delaunay_flips(points: np.ndarray, triangles: np.ndarray, wall: Wall, spacin
     return tri, flips
 
 
-def inside_triangles(points: np.ndarray, kind: np.ndarray, faces: np.ndarray, margin: float) -> tuple[np.ndarray, int]:
+def inside_triangles(points: np.ndarray, kind: np.ndarray, faces: np.ndarray, margin: float,
+                     reach: float) -> tuple[np.ndarray, int]:
     """The (N, 3) ``points`` with each internal node (``kind`` 0) that lies outside the closed
-    outward ``faces`` (T, 3) moved past the nearest point of them, by ``margin``, along the
-    direction from the node to that point; and how many moved. The mended triangles are chords
-    of the wall: on a convex curve they cut inside it, and an internal node close to the wall
-    there can lie between chord and wall, where the volume mesher bounded by the chords cannot
-    use it. Moved towards the chord (and, at a convex edge of the chords, towards the edge, not
-    along one face's normal), it goes deeper into the container; a second pass takes any node
-    still outside."""
-    from scipy.spatial import cKDTree
-
+    outward ``faces`` (T, 3), by less than ``reach``, moved past the nearest point of them, by
+    ``margin``, along the direction from the node to that point; and how many moved. The mended
+    triangles are chords of the wall: on a convex curve they cut inside it, and an internal node
+    close to the wall there can lie between chord and wall, where the volume mesher bounded by
+    the chords cannot use it. Moved towards the chord (and, at a convex edge of the chords,
+    towards the edge, not along one face's normal), it goes deeper into the container; a second
+    pass takes any node still outside."""
     from . import geometry
-    from .wall_projection import closest_on_triangles
 
     internal = np.flatnonzero(kind != 1)
     if len(internal) == 0 or len(faces) == 0:
         return points, 0
     locator = geometry._RayLocator(points, faces, signed=False)
-    c = points[faces]
-    tree = cKDTree(c.mean(axis=1))
+    surface = Wall(points, faces, np.zeros(len(faces), np.int32))
     moved, touched = points.copy(), np.zeros(len(points), dtype=bool)
     for _ in range(2):
         outside = internal[locator.winding(moved[internal]) % 2 == 0]
         if len(outside) == 0:
             break
-        touched[outside] = True
         p = moved[outside]
-        k = min(16, len(faces))
-        near = tree.query(p, k=k)[1].reshape(len(outside), k)
-        foot = np.stack([closest_on_triangles(p, c[near[:, j]]) for j in range(k)], axis=1)
-        dist = np.linalg.norm(foot - p[:, None], axis=2)
-        best = np.argmin(dist, axis=1)
-        q = foot[np.arange(len(outside)), best]
-        step = q - p
-        moved[outside] = q + margin * step / np.maximum(np.linalg.norm(step, axis=1), 1e-300)[:, None]
+        q, which = wall_projector(surface, p, reach)(p)
+        near = which >= 0  # a node farther outside than reach stays (the mesh then refuses it)
+        moved[outside[near]] = q[near] + margin * _unit(q[near] - p[near])
+        touched[outside[near]] = True
     return moved, int(np.count_nonzero(touched))

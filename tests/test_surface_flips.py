@@ -113,14 +113,14 @@ def test_internal_nodes_outside_the_triangles_go_inside():
     nodes = np.array([[0.5, 0.4, 1.05], [0.5, 0.5, 0.5], [1.02, 0.3, 0.6]])
     points = np.concatenate([corners, nodes])
     kind = np.r_[np.ones(8, np.int8), np.zeros(3, np.int8)]
-    moved, count = surface_flips.inside_triangles(points, kind, triangles, 0.1)
+    moved, count = surface_flips.inside_triangles(points, kind, triangles, 0.1, 0.5)
     assert count == 2
     assert np.allclose(moved[8], [0.5, 0.4, 0.9]) and np.allclose(moved[10], [0.9, 0.3, 0.6])
     assert np.array_equal(moved[:8], corners) and np.array_equal(moved[9], nodes[1])
-    again, none = surface_flips.inside_triangles(moved, kind, triangles, 0.1)
+    again, none = surface_flips.inside_triangles(moved, kind, triangles, 0.1, 0.5)
     assert none == 0 and np.array_equal(again, moved)
     # beyond an edge: towards the edge, inside both its faces (along one face's normal it would
     # land on the other face's plane)
     edge = np.concatenate([corners, [[1.05, 0.5, 1.05]]])
-    moved, count = surface_flips.inside_triangles(edge, np.r_[np.ones(8, np.int8), 0], triangles, 0.1)
+    moved, count = surface_flips.inside_triangles(edge, np.r_[np.ones(8, np.int8), 0], triangles, 0.1, 0.5)
     assert count == 1 and np.allclose(moved[8], [1 - 0.1 / 2**0.5, 0.5, 1 - 0.1 / 2**0.5])
