@@ -28,7 +28,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli_main(args)
     from . import worker
 
-    previous = stopping.install()
+    previous = stopping.install(keyboard=False)
     try:
         try:
             worker.shared().start()
@@ -37,13 +37,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             # cli_main installs its own handlers over these once it has parsed the command line,
             # and restores these after: a signal before the one or after the other lands here
             return cli_main(args)
-        except KeyboardInterrupt:
-            worker.shutdown()
-            print("packmesh: interrupted", file=sys.stderr)
-            return 130
         except stopping.Stopped as exc:
             worker.shutdown()
-            print(f"packmesh: stopped by {signal.Signals(exc.signum).name}", file=sys.stderr)
-            return 128 + exc.signum
+            name = "interrupted" if exc.signum == signal.SIGINT else f"stopped by {signal.Signals(exc.signum).name}"
+            print(f"packmesh: {name}", file=sys.stderr)
+            return 130 if exc.signum == signal.SIGINT else 128 + exc.signum
     finally:
         stopping.restore(previous)

@@ -8,6 +8,7 @@ command line loads, :mod:`packmesh.cli` for the command itself. It imports nothi
 
 from __future__ import annotations
 
+import functools
 import signal
 
 SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
@@ -22,21 +23,27 @@ class Stopped(BaseException):
         self.signum = signum
 
 
-def on_stop(signum: int, frame) -> None:
-    """The handler: KeyboardInterrupt for SIGINT, :class:`Stopped` for the others, and every
-    further signal ignored (one cleanup: a second signal must not cut the first one's short)."""
+def on_stop(signum: int, frame, keyboard: bool = True) -> None:
+    """The handler: KeyboardInterrupt for SIGINT (with ``keyboard``), :class:`Stopped` for the
+    others, and every further signal ignored (one cleanup: a second signal must not cut the
+    first one's short)."""
     for sig in SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
-    if signum == signal.SIGINT:
+    if keyboard and signum == signal.SIGINT:
         raise KeyboardInterrupt
     raise Stopped(signum)
 
 
-def install() -> dict:
+def install(keyboard: bool = True) -> dict:
     """:func:`on_stop` for every one of :data:`SIGNALS`; the previous handlers, to restore (none
-    off the main thread, where Python allows no handler)."""
+    off the main thread, where Python allows no handler). Without ``keyboard`` SIGINT raises
+    :class:`Stopped` too: the launcher's handler, whose signal can land in the middle of an
+    import, where a KeyboardInterrupt, even one caught, makes the interpreter end by SIGINT
+    (exit status -2, not the 130 it returns; measured: one run in two with the signal 50 ms
+    after the worker starts)."""
+    handler = on_stop if keyboard else functools.partial(on_stop, keyboard=False)
     try:
-        return {sig: signal.signal(sig, on_stop) for sig in SIGNALS}
+        return {sig: signal.signal(sig, handler) for sig in SIGNALS}
     except ValueError:
         return {}
 
