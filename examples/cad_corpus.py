@@ -3,7 +3,7 @@ n, density, mean coordination Z, the rattler share (spheres with fewer than 4 co
 mean coordination of the others, seconds, and the reason of a refusal; writes a JSON report.
 
     python examples/cad_corpus.py [-n 1000] [--size auto] [--geometries] [--corpus DIR] [--json F]
-                                  [--boundary-nodes wall|interior|thinned] [--tet]
+                                  [--boundary-nodes wall|interior|thinned] [--tet] [--wall smooth]
 
 ``--size`` packs with that size spec (``auto``: graded to the local thickness); ``--geometries``
 adds the bundled ``geometries/`` parts; ``--boundary-nodes`` chooses the node set written (the
@@ -48,13 +48,13 @@ GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
 
 
 def run_one(path: Path, n: int, seed: int = 0, size: str | None = None, boundary_nodes: str | None = None,
-            tet: bool = False) -> dict:
+            tet: bool = False, wall: str = "spheres") -> dict:
     """Pack one file (and with ``tet`` mesh it); a packmesh refusal becomes a row with its
     one-line reason."""
     t0 = time.perf_counter()
     row = {"file": path.name, "n": n}
     try:
-        result = packmesh.pack(path, n, seed=seed, size=size, boundary_nodes=boundary_nodes)
+        result = packmesh.pack(path, n, seed=seed, size=size, boundary_nodes=boundary_nodes, wall=wall)
         rep, z = result.report, np.asarray(result.contacts_per_sphere)
         loaded = z >= RATTLER_CONTACTS
         row.update(outcome="packed" if rep["converged"] else "not converged", density=rep["packing_density"],
@@ -121,6 +121,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--boundary-nodes", default=None, choices=("wall", "interior", "thinned"),
                     help="the node set written (default: packmesh's)")
     ap.add_argument("--tet", action="store_true", help="also mesh each packed node set")
+    ap.add_argument("--wall", default="spheres", choices=("spheres", "smooth"), help="the container's wall")
     args = ap.parse_args(argv)
     corpus = args.corpus or find_corpus()
     if corpus is None:
@@ -131,11 +132,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for path in paths:
         if args.files and path.name not in args.files:
             continue
-        rows.append(run_one(path, args.n, size=args.size, boundary_nodes=args.boundary_nodes, tet=args.tet))
+        rows.append(run_one(path, args.n, size=args.size, boundary_nodes=args.boundary_nodes, tet=args.tet,
+                            wall=args.wall))
         print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
     print(table(rows))
-    args.json.write_text(json.dumps({"n": args.n, "size": args.size, "corpus": str(corpus), "rows": rows}, indent=1))
+    summary = {"n": args.n, "size": args.size, "wall": args.wall, "corpus": str(corpus), "rows": rows}
+    args.json.write_text(json.dumps(summary, indent=1))
     return rows
 
 

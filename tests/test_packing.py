@@ -210,6 +210,30 @@ def test_linked_cell_pairs_match_a_kd_tree():
     assert set(zip(i.tolist(), j.tolist())) == set(zip(m["i"].tolist(), m["j"].tolist()))
 
 
+
+def test_surface_grid_keeps_cells_of_the_cutoff_and_sizes_its_blocks_from_the_last_search():
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(11)
+    shell = rng.normal(size=(3000, 3))
+    shell /= np.linalg.norm(shell, axis=1)[:, None]  # a surface: few of its box's cells hold points
+    inner = rng.uniform(-1.0, 1.0, (40000, 3))
+    Q, P = np.ascontiguousarray(shell.T), np.ascontiguousarray(inner.T)
+    cutoff = 0.05
+    own = neighbours.CellGrid(Q, cutoff)  # as many cells as 8 per shell point: coarser than the cutoff
+    grid = neighbours.CellGrid(Q, cutoff, points=P.shape[1])  # 8 per point asked about: the cutoff
+    assert own.size > 1.4 * cutoff and grid.size == cutoff
+    m = cKDTree(inner).sparse_distance_matrix(cKDTree(shell), cutoff, output_type="ndarray")
+    want = set(zip(m["i"].tolist(), m["j"].tolist()))
+    first = grid.pairs(P, cutoff, expect=0)  # the pairs crowd into the blocks near the shell
+    assert set(zip(first[0].tolist(), first[1].tolist())) == want and len(first[0]) == len(want)
+    assert grid.most > len(want) / -(-P.shape[1] // neighbours._SEARCH_BLOCK)  # above the mean per block
+    again = grid.pairs(P, cutoff, expect=0)  # sized by the last search: the same lists
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    coarse = own.pairs(P, cutoff, expect=len(want))
+    assert set(zip(coarse[0].tolist(), coarse[1].tolist())) == want
+
+
 def test_cell_order_resort_keeps_every_sphere_its_identity():
     rng = np.random.default_rng(3)
     x = rng.uniform(0.0, 1.0, (400, 3)) * [1.0, 0.3, 2.0]

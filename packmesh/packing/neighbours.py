@@ -49,10 +49,10 @@ def _cells(P: np.ndarray, lo: np.ndarray, size: float, dims: np.ndarray) -> np.n
 @nb.njit(**JIT)
 def _sort_cells(c: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Counting sort of points by cell (x-major, z fastest): (order (m,) int32, start
-    (cells + 1,) int64), the points of cell k being order[start[k]:start[k + 1]]."""
+    (cells + 1,) int32), the points of cell k being order[start[k]:start[k + 1]]."""
     m = c.shape[1]
     cells = dims[0] * dims[1] * dims[2]
-    start = np.zeros(cells + 1, dtype=np.int64)
+    start = np.zeros(cells + 1, dtype=np.int32)
     key = np.empty(m, dtype=np.int64)
     for a in range(m):
         key[a] = (c[0, a] * dims[1] + c[1, a]) * dims[2] + c[2, a]
@@ -193,19 +193,25 @@ def _by_first(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndar
     return si, sj
 
 
-# The grid never has more cells than this many per point (a coarser cell only adds candidates).
+# The grid never has more cells than this many per point, of the grid's or of the points it is
+# asked about, whichever are more (a coarser cell only adds candidates). Per the points asked
+# about: the points of a surface (the boundary spheres) fill few of their bounding box's cells,
+# and at as many cells as they are points the cells grow to several cutoffs, with the candidates
+# of each query as their cube.
 _CELLS_PER_POINT = 8
 
 
 def _layout(
-    Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None
+    Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None, points: int = 0
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """The cells of a :class:`CellGrid` of the (3, m) points Q: (edge, lower corner (3,) of
-    the first cell, cells per axis (3,)); the edge is at least ``size``."""
+    the first cell, cells per axis (3,)); the edge is at least ``size``, and coarser only where
+    the cells would be more than ``_CELLS_PER_POINT`` per point (of m, or of ``points`` if more)."""
     lo = Q.min(axis=1) if lo is None else lo
     hi = Q.max(axis=1) if hi is None else hi
     span = hi - lo
-    size = max(size, (float(np.prod(span + size)) / (_CELLS_PER_POINT * max(Q.shape[1], 1))) ** (1.0 / 3.0))
+    count = max(Q.shape[1], points, 1)
+    size = max(size, (float(np.prod(span + size)) / (_CELLS_PER_POINT * count)) ** (1.0 / 3.0))
     corner = np.ascontiguousarray(lo - size, dtype=np.float64)
     return size, corner, np.floor((span + 2.0 * size) / size).astype(np.int64) + 2
 
@@ -228,10 +234,15 @@ class CellGrid:
     pairs within any cutoff up to ``size``. The box is Q's bounding box (or ``lo``-``hi``)
     with one empty layer of cells around it."""
 
-    def __init__(self, Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None):
-        self.size, self.lo, self.dims = _layout(Q, size, lo, hi)
+    def __init__(self, Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None,
+                 points: int = 0):
+        self.size, self.lo, self.dims = _layout(Q, size, lo, hi, points)
         self.order, self.start = _sort_cells(_cells(Q, self.lo, self.size, self.dims), self.dims)
         self.Qs = np.ascontiguousarray(Q[:, self.order])
+        # the most pairs one block of the last search found: a grid kept across searches (the
+        # boundary spheres') sizes each block's part by it, since its pairs crowd into the
+        # blocks of spheres near the wall, and the mean per block would overflow there
+        self.most = 0
 
     def pairs(
         self, P: np.ndarray, cutoff: float, expect: int = 0, same: bool = False
@@ -249,7 +260,8 @@ class CellGrid:
         # the self search's blocks: runs of cells of about _SEARCH_BLOCK points each
         bounds = np.searchsorted(self.start, np.arange(blocks + 1) * _SEARCH_BLOCK).astype(np.int64)
         bounds[-1] = len(self.start) - 1
-        part = int(1.3 * expect / blocks) + 1024  # each block's part of the lists (blocks differ)
+        # each block's part of the lists (blocks differ)
+        part = max(int(1.3 * expect / blocks), int(1.1 * self.most)) + 1024
         found = np.zeros(blocks, dtype=np.int64)
         while True:
             out_i = np.empty(part * blocks, dtype=np.int32)
@@ -259,6 +271,7 @@ class CellGrid:
             else:
                 _grid_pairs(P, cp, self.Qs, self.order, self.start, self.dims, cutoff * cutoff, out_i, out_j, found)
             if found.max() < part:  # each part's last slot is scratch while it overflows
+                self.most = int(found.max())
                 i, j = _joined(out_i, out_j, found)
                 del out_i, out_j  # 1.3 times the pairs: freed before the sort makes its copy
                 return _by_first(i, j, P.shape[1]) if cp is None else (i, j)
@@ -319,7 +332,7 @@ def grid_pairs(
         return np.zeros(0, np.int32), np.zeros(0, np.int32)
     lo = np.minimum(P.min(axis=1), Q.min(axis=1))
     hi = np.maximum(P.max(axis=1), Q.max(axis=1))
-    return CellGrid(Q, cutoff, lo, hi).pairs(P, cutoff, expect)
+    return CellGrid(Q, cutoff, lo, hi, P.shape[1]).pairs(P, cutoff, expect)
 
 
 def wrap(X: np.ndarray, box: np.ndarray) -> None:

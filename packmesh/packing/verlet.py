@@ -39,6 +39,9 @@ from .neighbours import JIT, CellGrid, _by_first, grid_pairs, periodic_pairs
 
 # Classes beyond this many (a size ratio of 2^16) are merged into the last.
 _MAX_CLASSES = 16
+# Radii within this factor of each other are one class (below 2, so that no rounding of the
+# logarithm can put the smallest in a second class).
+_ONE_CLASS = 1.999
 # A boundary pair has one moving end, an internal pair two sharing the skin: built with this
 # share of its internal class's skin, a boundary pair has the room of each end of an internal
 # pair, and the lists hold far fewer of them (boundary spheres only where the boundary radii
@@ -129,6 +132,8 @@ def size_classes(r: np.ndarray) -> tuple[np.ndarray, int]:
     classes skipped) and the number of classes."""
     if len(r) == 0:
         return np.zeros(0, dtype=np.int64), 1
+    if float(r.max()) < _ONE_CLASS * float(r.min()):  # one class, without the logarithms and the sort
+        return np.zeros(len(r), dtype=np.int64), 1
     c = np.minimum(np.floor(np.log2(float(r.max()) / r)).astype(np.int64), _MAX_CLASSES - 1)
     c = np.maximum(c, 0)
     present, c = np.unique(c, return_inverse=True)
@@ -297,7 +302,7 @@ class _Wall:
                     continue
                 grid = self.grids.get((a, w))
                 if grid is None or not 0.8 * grid.size <= cutoff <= grid.size:
-                    grid = self.grids[a, w] = CellGrid(W.P[w], cutoff)
+                    grid = self.grids[a, w] = CellGrid(W.P[w], cutoff, points=len(C.members[a]))
                 i, j = grid.pairs(np.ascontiguousarray(C.P[a][:, near]), cutoff, self.expect.get((a, w), 0))
                 self.expect[a, w] = len(i)
                 oi, oj = _within_reach(C.P[a], W.P[w], C.r[a], W.r[w], near[i], j, s, C.members[a], W.members[w])
@@ -384,7 +389,7 @@ class VerletLists:
             # the boundary spheres never move: their cells are sorted once, and again only
             # when the cutoff has outgrown the cells (pre-expansion) or shrunk well below them
             if self._bgrid is None or not 0.8 * self._bgrid.size <= cutoff <= self._bgrid.size:
-                self._bgrid = CellGrid(B, cutoff)
+                self._bgrid = CellGrid(B, cutoff, points=X.shape[1])
             self.bi, self.bj = self._bgrid.pairs(X, cutoff, expect_b)
         else:
             if self._wall is None:
