@@ -21,6 +21,10 @@ from .packing.params import MAX_REMOVED_SHARE
 # boundary ones (3.83 r_b): at the suggested counts the refused corpus parts converge.
 _SLAB_RADII = 2.0 * math.sqrt(1.78**2 - 1.0 / 3.0)
 _FIT_RADII = 2.0 * math.sqrt(4.0 - 1.0 / 3.0)
+# Against a smooth wall (no boundary spheres) a sphere needs its diameter between two walls; the
+# radius and -n suggested leave it 15 % to spare, as the fit bound of the wall layers does.
+_SMOOTH_RADII = 2.0
+_SMOOTH_FIT_RADII = 2.3
 # The layer of boundary spheres covers the wall to at least this many r_b (at those hollows);
 # the spheres are seeded past it, so a slab traps the seeds that land in its gap between the
 # two layers.
@@ -113,37 +117,42 @@ def local_thickness(container, reach: float, rng: np.random.Generator,
 
 
 def trapped_share(t: np.ndarray, a: np.ndarray, facing: np.ndarray, r_b, volume: float,
-                  radii: float = _SLAB_RADII) -> float:
+                  radii: float = _SLAB_RADII, layer: float = _LAYER_RADII) -> float:
     """Share of the seeding region (the container less the wall layer) that lies in the gaps
     of slabs too thin for the spheres, from :func:`local_thickness`'s samples: each stands for
     ``a`` of wall and the slab of half its thickness ``t`` above it; ``r_b``: the boundary
-    radius, one or (S,) at the samples; ``radii``: the slab bound in boundary radii. inf where
-    the wall layer fills the container."""
-    half, depth = 0.5 * t, _LAYER_RADII * np.asarray(r_b, dtype=np.float64)
+    radius, one or (S,) at the samples; ``radii``: the slab bound in boundary radii; ``layer``:
+    the wall layer's depth in them (0 against a smooth wall). inf where the wall layer fills the
+    container."""
+    half, depth = 0.5 * t, layer * np.asarray(r_b, dtype=np.float64)
     seeding = volume - float(np.sum(a * np.minimum(half, depth)))
     slab = facing & (t < radii * np.asarray(r_b, dtype=np.float64))
     trapped = float(np.sum(np.where(slab, a * np.maximum(np.where(slab, half, 0.0) - depth, 0.0), 0.0)))
     return trapped / seeding if seeding > 0.0 else math.inf
 
 
-def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given: bool = True) -> None:
+def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given: bool = True,
+                    smooth: bool = False) -> None:
     """Refuse, before packing, a container whose slabs too thin for the spheres (facing walls
     closer than ``_SLAB_RADII`` boundary radii, ``_FIT_RADII`` local ones with a size field)
     would trap more than ``MAX_REMOVED_SHARE`` of the seeded spheres between their wall layers:
-    the run frees no more than that share.
+    the run frees no more than that share. With ``smooth`` (no wall layers) a slab must hold a
+    sphere's diameter (``_SMOOTH_RADII``).
     ``radius``: the boundary spheres' one radius, or their local radius at (m, 3) wall points (a
     size field, which is what lets a thin part pack: each wall sample is held to its own
     radius). The message gives the slabs' thickness and the largest radius (or the factor on the
-    local radii) and, where n was given (``n_given``), the smallest n that fit."""
+    local radii) and, where n was given (``n_given``), the smallest n that fit; against the
+    wall layers, also whether a smooth wall holds the spheres as they are."""
     local = callable(radius)
     # with a size field the spheres that reach a slab come from around it, up to the grading
     # rate coarser: slabs count up to the fit bound (angle_block.STL under --size auto at -n 2000
     # traps more than the share at an estimated 1.4 % by the equal-sphere bound)
-    bound = _FIT_RADII if local else _SLAB_RADII
+    bound = _SMOOTH_RADII if smooth else _FIT_RADII if local else _SLAB_RADII
+    fit_bound, layer = (_SMOOTH_FIT_RADII, 0.0) if smooth else (_FIT_RADII, _LAYER_RADII)
     t, a, p, facing = local_thickness(container, _FIT_RADII * (1.0 if local else radius), rng,
                                       radius if local else None)
     r_b = np.asarray(radius(p), dtype=np.float64) if local else radius
-    share = trapped_share(t, a, facing, r_b, container.volume, bound)
+    share = trapped_share(t, a, facing, r_b, container.volume, bound, layer)
     if share <= MAX_REMOVED_SHARE:
         return
     slab = facing & (t < bound * r_b)
@@ -159,35 +168,41 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
     # passes there with any seed)
     factors = 2.0 ** (-np.arange(1, 241) / 48.0)  # down to 1/32 in steps of 1.5 %
     fits = [f for f in factors
-            if trapped_share(t, a, facing, f * r_b, container.volume, _FIT_RADII) <= 0.5 * MAX_REMOVED_SHARE]
+            if trapped_share(t, a, facing, f * r_b, container.volume, fit_bound, layer) <= 0.5 * MAX_REMOVED_SHARE]
     fits_n = math.ceil(n / fits[0] ** 3) if fits and n_given else None
     more = f"-n {fits_n} or more" if fits_n else None
+    between = ("between the smooth walls" if smooth else "between the wall layers")
+    held = not smooth and trapped_share(t, a, facing, r_b, container.volume, _SMOOTH_FIT_RADII, 0.0) <= (
+        0.5 * MAX_REMOVED_SHARE)
+    smooth_hint = "; --wall smooth (no wall layers) holds these spheres" if held else ""
     if local:
         need = bound * float(np.median(r_b[slab] if slab.any() else r_b))
         fit = (f"sizes {fits[0]:.2g} times these or less ({more}) would fit" if more else
                f"sizes {fits[0]:.2g} times these or less would fit" if fits else "no smaller sizes fit")
         refusal = GeometryError(
             f"{container.source}: too thin for the local sphere sizes: {where}{trapped} (a sphere needs "
-            f"{need:.3g}, {bound:.1f} local radii, between the wall layers); {fit}"
+            f"{need:.3g}, {bound:.1f} local radii, {between}); {fit}{smooth_hint}"
         )
         refusal.fits_n = fits_n  # the count named, for thick_enough to choose between two refusals
         raise refusal
-    fit = (f"spheres of radius {fits[0] * radius:.3g} or less ({more}) would fit, or --size auto grades them"
-           if more else "--size auto grades the spheres to the slabs")
+    fit = (f"spheres of radius {fits[0] * radius:.3g} or less ({more}) would fit" if more else "")
+    grade = "--size auto grades them" if not smooth else ""
+    fit = ", or ".join(x for x in (fit, grade) if x) or "smaller spheres would fit"
     raise GeometryError(
         f"{container.source}: too thin for spheres of radius {radius:.3g}: {where}{trapped} (a sphere needs "
-        f"{_SLAB_RADII * radius:.3g}, {_SLAB_RADII:.1f} radii, between the wall layers); {fit}"
+        f"{bound * radius:.3g}, {bound:.1f} radii, {between}); {fit}{smooth_hint}"
     )
 
 
-def thick_enough(container, plan, rng: np.random.Generator, replan):
+def thick_enough(container, plan, rng: np.random.Generator, replan, smooth: bool = False):
     """``plan`` (a :class:`~packmesh.sizing.SizePlan`) if its slabs hold its spheres
     (:func:`check_thickness`), else ``replan(fallback)``, the plan of its size field's fallback,
     if that one's do (``auto`` at a fixed n, see :func:`packmesh.feature_size.auto_field`); else
     the refusal of the two that names the smaller n that fits. The checks draw from children of
     ``rng``: its own stream is unchanged."""
     try:
-        check_thickness(container, plan.n, plan.boundary_radius(), rng.spawn(1)[0], n_given=not plan.n_estimated)
+        check_thickness(container, plan.n, plan.boundary_radius(), rng.spawn(1)[0], n_given=not plan.n_estimated,
+                        smooth=smooth)
         return plan
     except GeometryError as first:
         fallback = getattr(plan.diameter, "fallback", None)
@@ -195,7 +210,7 @@ def thick_enough(container, plan, rng: np.random.Generator, replan):
             raise
         other = replan(fallback)
         try:
-            check_thickness(container, other.n, other.boundary_radius(), rng.spawn(1)[0])
+            check_thickness(container, other.n, other.boundary_radius(), rng.spawn(1)[0], smooth=smooth)
         except GeometryError as second:
             # the refusal that names the smaller count that fits (the floor's where neither names one)
             ours, theirs = getattr(first, "fits_n", None), getattr(second, "fits_n", None)

@@ -7,6 +7,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -403,13 +404,13 @@ def pack(
     check_memory(plan.n, boundary_mod.estimate_count(container, plan.boundary_radius(), overlap),
                  str(container.source))
     clock.lap("geometry")
+    rng = np.random.default_rng(seed)
+    replan = partial(plan_sizes, container, plan.n, None, psd=psd, phi=params.phi_estimate)  # of a fallback field
     if wall == "smooth":
-        return smooth.finish(container, plan, params, progress, clock, seed)
+        return smooth.finish(container, plan, params, progress, clock, seed, replan)
     if progress:
         progress("surface mesh", 0, math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    plan = checks.thick_enough(container, plan, rng,
-                               lambda field: plan_sizes(container, plan.n, None, field, psd, params.phi_estimate))
+    plan = checks.thick_enough(container, plan, rng, replan)
     walls = boundary_mod.place_boundary(container, plan.boundary_radius(), overlap, rng, plan.passing)
     clock.lap("surface_mesh")
     return _finish(container, plan, walls, rng, params, progress, clock, seed, overlap, boundary_nodes)

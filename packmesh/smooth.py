@@ -159,13 +159,16 @@ def bulk_density(wall: SmoothWall, lattice: metrics.Lattice, x: np.ndarray, r: n
     return float(np.mean(metrics.covered(lattice.points[far], x, r))), volume
 
 
-def finish(container: Container, plan, params, progress, clock, seed: int):
-    """:func:`pack` against the smooth wall: the reference wall refined to its chord tolerance,
-    seeding over the whole container, the engine on the wall's triangles, checks and the report
-    (wall contacts counted in the coordination and the largest overlap). Returns the
-    :class:`~packmesh.pipeline.Packing`; ``clock`` is the job's phase clock."""
+def finish(container: Container, plan, params, progress, clock, seed: int, replan):
+    """:func:`pack` against the smooth wall: the slabs' thickness checked against the spheres
+    (``replan``: the plan of a size field's fallback, :func:`~packmesh.checks.thick_enough`), the
+    reference wall refined to its chord tolerance, seeding over the whole container, the engine on
+    the wall's triangles, checks and the report (wall contacts counted in the coordination and
+    the largest overlap). Returns the :class:`~packmesh.pipeline.Packing`; ``clock`` is the job's
+    phase clock."""
     from . import checks, pipeline
 
+    plan = checks.thick_enough(container, plan, np.random.default_rng(seed), replan, smooth=True)
     container, chord, elements = reference_wall(container, RADIUS_MARGIN * smallest_wall_radius(container, plan))
     sw = SmoothWall.of(container.wall.vertices, container.wall.triangles)
     clock.lap("surface_mesh")

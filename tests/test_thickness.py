@@ -83,3 +83,27 @@ def test_trapped_share_counts_the_gap_between_the_wall_layers(plate):
     gap = 0.1 - 2 * depth
     seeding = plate.volume - faces * depth - 4 * 0.1 * min(depth, 0.5)
     assert share == pytest.approx(gap * 1.0 / seeding, rel=0.1)
+
+
+def test_against_a_smooth_wall_a_slab_needs_a_diameter_and_the_spheres_wall_names_it(plate):
+    rng = np.random.default_rng(0)
+    n = 60
+    r = _radius(plate, n)
+    assert 2.0 * r > 0.1  # wider than the plate
+    with pytest.raises(GeometryError, match="between the smooth walls") as exc:
+        checks.check_thickness(plate, n, r, rng, smooth=True)
+    msg = str(exc.value)
+    assert "\n" not in msg and "--size auto" not in msg and "--wall smooth" not in msg
+    n_fit = int(re.search(r"-n (\d+) or more", msg).group(1))
+    assert 0.1 / _radius(plate, n_fit) >= checks._SMOOTH_FIT_RADII * 0.99
+    result = packmesh.pack(plate, n_fit, seed=0, wall="smooth")  # packs there: one layer across
+    assert result.report["converged"] and result.report["n_outside"] == 0
+    assert np.all(np.abs(result.centres[:, 2] - 0.05) <= 0.05 - 0.99 * result.radius)
+    # 500 spheres do not fit between the wall layers, but do against the smooth wall
+    r = _radius(plate, 500)
+    checks.check_thickness(plate, 500, r, rng, smooth=True)
+    with pytest.raises(GeometryError, match="--wall smooth .no wall layers. holds these spheres"):
+        checks.check_thickness(plate, 500, r, rng)
+    with pytest.raises(GeometryError) as exc:  # 60 fit neither: the spheres wall names no smooth wall
+        checks.check_thickness(plate, 60, _radius(plate, 60), rng)
+    assert "--wall smooth" not in str(exc.value)
