@@ -120,7 +120,7 @@ def _wait_idle(pid: int, settle: float = 0.05, limit: float = 60.0) -> None:
 def child(source: str, n: int, seed: int, out: str) -> None:
     """Pack ``source`` and print the rows as JSON (the process's last line)."""
     start = time.process_time()
-    from packmesh import worker
+    from packmesh import launch, worker
 
     rows = _Rows()
     rows.add("interpreter start (and this script's imports)", start)
@@ -182,6 +182,7 @@ def child(source: str, n: int, seed: int, out: str) -> None:
                       "worker_total": worker_total, "mesh_size": report["boundary_mesh_size"],
                       "n_boundary": report["n_boundary"], "wall_surfaces": list(result.container.wall_surfaces),
                       "phase_seconds": result.report["phase_seconds"]}))
+    launch.end(0)  # as the command ends
 
 
 # ---- baselines ----------------------------------------------------------------------------------
@@ -250,7 +251,7 @@ def measure(geometry: Path, n: int, seed: int, folder: Path) -> None:
     alone = json.loads(gmsh_out.strip().splitlines()[-1])
     rows = dict(data["cpu"])
     counted = sum(rows.values())
-    rows["interpreter exit (worker stopped, modules freed)"] = cpu - data["worker_total"] - data["parent_total"]
+    rows["process exit (worker stopped)"] = cpu - data["worker_total"] - data["parent_total"]
     rows["other (the rest of the parent)"] = data["parent_total"] + data["worker_total"] - counted
     print(f"\n{geometry.name}, n = {n}, seed {seed}: {data['n_boundary']} boundary spheres, "
           f"process {cpu:.2f} s CPU ({data['parent_total']:.2f} parent, {data['worker_total']:.2f} gmsh worker), "

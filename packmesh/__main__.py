@@ -1,5 +1,3 @@
-import sys
+from .launch import run
 
-from .launch import main
-
-sys.exit(main())
+run()

@@ -9,6 +9,7 @@ is killed, its folder removed, and the exit code is 130 or 128 + the signal.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -44,3 +45,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130 if exc.signum == signal.SIGINT else 128 + exc.signum
     finally:
         stopping.restore(previous)
+
+
+def run() -> None:
+    """The ``packmesh`` command: :func:`main`, then :func:`end` with its exit code. An exception
+    from main ends the run the ordinary way."""
+    end(main())
+
+
+def end(code: int) -> None:
+    """End the process as soon as its work is done: the worker stopped, the streams flushed, and
+    exit with ``code``, without the interpreter's own teardown (freeing every module, numba's
+    and the threads' state, the worker stopped by ``atexit``: about 0.2 s of every run)."""
+    from . import worker
+
+    worker.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(code)

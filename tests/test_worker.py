@@ -382,3 +382,37 @@ def test_example_worker_overhead(capsys):
     assert set(result["times"]) == {"in-process", "worker", "worker started first"}
     assert all(len(t) == 1 and t[0] > 0 for t in result["times"].values())
     assert "overhead of the worker" in capsys.readouterr().out
+
+
+def test_the_command_ends_without_the_teardown_and_leaves_nothing_behind(tmp_path, geometries):
+    """``python -m packmesh`` (the console script's ``run``): the exit code and every line of output
+    of a pack and of a refused input, the worker gone and its folder removed."""
+    out = tmp_path / "c.npz"
+    proc = _packmesh(["pack", str(geometries / "cube.geo"), "-n", "200", "-o", str(out), "--boundary-nodes", "wall"],
+                     tmp_path)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    assert "centres outside" in stdout and stdout.endswith("\n") and out.stat().st_size > 0
+    bad = tmp_path / "bad.stl"
+    bad.write_text("solid x\nendsolid x\n")
+    proc = _packmesh(["pack", str(bad), "-n", "50", "-o", str(tmp_path / "b.npz")], tmp_path)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "bad.stl" in _one_line(stderr) and not (tmp_path / "b.npz").exists()
+    assert list((tmp_path / "tmp").iterdir()) == []  # the worker's folder removed both times
+    # the worker died with the command (its pid is gone from the process table or reaped)
+    assert not any(p.name.isdigit() and "packmesh.worker" in _cmdline(p) and str(tmp_path) in _environ(p)
+                   for p in Path("/proc").iterdir())
+
+
+def _cmdline(p: Path) -> str:
+    try:
+        return (p / "cmdline").read_bytes().decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _environ(p: Path) -> str:
+    try:
+        return (p / "environ").read_bytes().decode(errors="replace")
+    except OSError:
+        return ""
