@@ -420,5 +420,8 @@ if __name__ == "__main__":
         kind, *rest = sys.argv[2:]
         res = _worker_pack(int(rest[0]), int(rest[1]), *rest[2:]) if kind == "pack" else _worker_gmsh(int(rest[0]))
         print(json.dumps(res))
+        from packmesh import launch
+
+        launch.end(0)  # as the packmesh command ends
     else:
         main()
