@@ -182,7 +182,7 @@ def child(source: str, n: int, seed: int, out: str) -> None:
                       "worker_total": worker_total, "mesh_size": report["boundary_mesh_size"],
                       "n_boundary": report["n_boundary"], "wall_surfaces": list(result.container.wall_surfaces),
                       "phase_seconds": result.report["phase_seconds"]}))
-    launch.end(0)  # as the command ends
+    getattr(launch, "end", sys.exit)(0)  # as the command ends (a checkout without launch.end: as it did)
 
 
 # ---- baselines ----------------------------------------------------------------------------------

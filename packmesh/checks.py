@@ -147,6 +147,9 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
     # with a size field the spheres that reach a slab come from around it, up to the grading
     # rate coarser: slabs count up to the fit bound (angle_block.STL under --size auto at -n 2000
     # traps more than the share at an estimated 1.4 % by the equal-sphere bound)
+    # (against a smooth wall the bound is the diameter with a size field too: the corpus's graded
+    # thin parts that pass it at -n 2000 pack, octagonal_pocket.stl's slabs with less than the fit
+    # bound's margin among them)
     bound = _SMOOTH_RADII if smooth else _FIT_RADII if local else _SLAB_RADII
     fit_bound, layer = (_SMOOTH_FIT_RADII, 0.0) if smooth else (_FIT_RADII, _LAYER_RADII)
     t, a, p, facing = local_thickness(container, _FIT_RADII * (1.0 if local else radius), rng,
@@ -185,9 +188,8 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
         )
         refusal.fits_n = fits_n  # the count named, for thick_enough to choose between two refusals
         raise refusal
-    fit = (f"spheres of radius {fits[0] * radius:.3g} or less ({more}) would fit" if more else "")
-    grade = "--size auto grades them" if not smooth else ""
-    fit = ", or ".join(x for x in (fit, grade) if x) or "smaller spheres would fit"
+    fit = (f"spheres of radius {fits[0] * radius:.3g} or less{f' ({more})' if more else ''} would fit, "
+           "or --size auto grades them" if fits else "--size auto grades the spheres to the slabs")
     raise GeometryError(
         f"{container.source}: too thin for spheres of radius {radius:.3g}: {where}{trapped} (a sphere needs "
         f"{bound * radius:.3g}, {bound:.1f} radii, {between}); {fit}{smooth_hint}"

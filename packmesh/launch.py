@@ -56,13 +56,19 @@ def run() -> None:
 def end(code: int) -> None:
     """End the process as soon as its work is done: the worker stopped, the streams flushed, and
     exit with ``code``, without the interpreter's own teardown (freeing every module, numba's
-    and the threads' state, the worker stopped by ``atexit``: about 0.2 s of every run)."""
+    and the threads' state, the worker stopped by ``atexit``: about 0.2 s of every run). A
+    stream that cannot be flushed (a full disk, a closed pipe) makes the code 120, as the
+    interpreter's own exit does. Under a profiler, a tracer or coverage the process exits the
+    ordinary way, so that they write their results."""
     from . import worker
 
     worker.shutdown()
+    if sys.getprofile() is not None or sys.gettrace() is not None or "coverage" in sys.modules:
+        raise SystemExit(code)
     for stream in (sys.stdout, sys.stderr):
         try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
-            pass
+            if stream is not None:
+                stream.flush()
+        except (OSError, ValueError):
+            code = code or 120
     os._exit(code)

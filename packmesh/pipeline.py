@@ -404,12 +404,12 @@ def pack(
     check_memory(plan.n, boundary_mod.estimate_count(container, plan.boundary_radius(), overlap),
                  str(container.source))
     clock.lap("geometry")
-    rng = np.random.default_rng(seed)
     replan = partial(plan_sizes, container, plan.n, None, psd=psd, phi=params.phi_estimate)  # of a fallback field
     if wall == "smooth":
         return smooth.finish(container, plan, params, progress, clock, seed, replan)
     if progress:
         progress("surface mesh", 0, math.nan, math.nan)
+    rng = np.random.default_rng(seed)
     plan = checks.thick_enough(container, plan, rng, replan)
     walls = boundary_mod.place_boundary(container, plan.boundary_radius(), overlap, rng, plan.passing)
     clock.lap("surface_mesh")

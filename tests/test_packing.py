@@ -210,26 +210,33 @@ def test_linked_cell_pairs_match_a_kd_tree():
     assert set(zip(i.tolist(), j.tolist())) == set(zip(m["i"].tolist(), m["j"].tolist()))
 
 
-
-def test_surface_grid_keeps_cells_of_the_cutoff_and_sizes_its_blocks_from_the_last_search():
+def test_surface_grid_keeps_cells_of_the_cutoff_and_sizes_its_blocks_from_the_last_search(monkeypatch):
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(11)
-    shell = rng.normal(size=(3000, 3))
-    shell /= np.linalg.norm(shell, axis=1)[:, None]  # a surface: few of its box's cells hold points
-    inner = rng.uniform(-1.0, 1.0, (40000, 3))
-    Q, P = np.ascontiguousarray(shell.T), np.ascontiguousarray(inner.T)
     cutoff = 0.05
-    own = neighbours.CellGrid(Q, cutoff)  # as many cells as 8 per shell point: coarser than the cutoff
-    grid = neighbours.CellGrid(Q, cutoff, points=P.shape[1])  # 8 per point asked about: the cutoff
-    assert own.size > 1.4 * cutoff and grid.size == cutoff
-    m = cKDTree(inner).sparse_distance_matrix(cKDTree(shell), cutoff, output_type="ndarray")
+    inner = rng.uniform(-1.0, 1.0, (60000, 3))
+    P = np.ascontiguousarray(inner.T)
+    P = np.ascontiguousarray(P[:, neighbours.cell_order(P, cutoff)])  # as the spheres are stored
+    sparse = rng.normal(size=(3000, 3))
+    sparse /= np.linalg.norm(sparse, axis=1)[:, None]  # a surface: few of its box's cells hold points
+    own = neighbours.CellGrid(np.ascontiguousarray(sparse.T), cutoff)  # 8 cells per shell point: coarse
+    assert own.size > 1.4 * cutoff
+    assert neighbours.CellGrid(np.ascontiguousarray(sparse.T), cutoff, points=P.shape[1]).size == cutoff
+    shell = np.column_stack([np.full(30000, 0.9), rng.uniform(-1.0, 1.0, (30000, 2))])  # one face
+    Q = np.ascontiguousarray(shell.T)
+    grid = neighbours.CellGrid(Q, cutoff, points=P.shape[1])
+    own = neighbours.CellGrid(Q, 1.5 * cutoff)
+    m = cKDTree(P.T).sparse_distance_matrix(cKDTree(shell), cutoff, output_type="ndarray")
     want = set(zip(m["i"].tolist(), m["j"].tolist()))
-    first = grid.pairs(P, cutoff, expect=0)  # the pairs crowd into the blocks near the shell
+    passes = []
+    search = neighbours._grid_pairs
+    monkeypatch.setattr(neighbours, "_grid_pairs", lambda *a: passes.append(1) or search(*a))
+    first = grid.pairs(P, cutoff, expect=len(want))  # sized from the mean: the blocks at the face overflow
     assert set(zip(first[0].tolist(), first[1].tolist())) == want and len(first[0]) == len(want)
-    assert grid.most > len(want) / -(-P.shape[1] // neighbours._SEARCH_BLOCK)  # above the mean per block
-    again = grid.pairs(P, cutoff, expect=0)  # sized by the last search: the same lists
-    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    assert len(passes) == 2 and grid.most > 2 * len(want) / -(-P.shape[1] // neighbours._SEARCH_BLOCK)
+    again = grid.pairs(P, cutoff, expect=len(want))  # sized from the last search's fullest block
+    assert len(passes) == 3 and all(np.array_equal(a, b) for a, b in zip(first, again))
     coarse = own.pairs(P, cutoff, expect=len(want))
     assert set(zip(coarse[0].tolist(), coarse[1].tolist())) == want
 

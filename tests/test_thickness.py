@@ -93,7 +93,7 @@ def test_against_a_smooth_wall_a_slab_needs_a_diameter_and_the_spheres_wall_name
     with pytest.raises(GeometryError, match="between the smooth walls") as exc:
         checks.check_thickness(plate, n, r, rng, smooth=True)
     msg = str(exc.value)
-    assert "\n" not in msg and "--size auto" not in msg and "--wall smooth" not in msg
+    assert "\n" not in msg and "--wall smooth" not in msg
     n_fit = int(re.search(r"-n (\d+) or more", msg).group(1))
     assert 0.1 / _radius(plate, n_fit) >= checks._SMOOTH_FIT_RADII * 0.99
     result = packmesh.pack(plate, n_fit, seed=0, wall="smooth")  # packs there: one layer across

@@ -385,23 +385,37 @@ def test_example_worker_overhead(capsys):
 
 
 def test_the_command_ends_without_the_teardown_and_leaves_nothing_behind(tmp_path, geometries):
-    """``python -m packmesh`` (the console script's ``run``): the exit code and every line of output
-    of a pack and of a refused input, the worker gone and its folder removed."""
+    """The ``packmesh`` command (``launch.run``): the exit code and every line of output of a pack
+    and of a refused input, with unbuffered output off (so the final flush matters), no handler of
+    the interpreter's teardown run, the worker gone and its folder removed."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    env["TMPDIR"] = str(tmp_path / "tmp")
+    (tmp_path / "tmp").mkdir()
+    wrapper = ("import atexit, sys; atexit.register(lambda: print('TEARDOWN', file=sys.stderr)); "
+               "sys.argv[0] = 'packmesh'; from packmesh import launch; launch.run()")
     out = tmp_path / "c.npz"
-    proc = _packmesh(["pack", str(geometries / "cube.geo"), "-n", "200", "-o", str(out), "--boundary-nodes", "wall"],
-                     tmp_path)
-    stdout, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr
-    assert "centres outside" in stdout and stdout.endswith("\n") and out.stat().st_size > 0
+    proc = subprocess.run([sys.executable, "-c", wrapper, "pack", str(geometries / "cube.geo"), "-n", "200", "-o",
+                           str(out), "--boundary-nodes", "wall"], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "centres outside" in proc.stdout and proc.stdout.endswith("\n") and out.stat().st_size > 0
+    assert "TEARDOWN" not in proc.stderr
     bad = tmp_path / "bad.stl"
     bad.write_text("solid x\nendsolid x\n")
-    proc = _packmesh(["pack", str(bad), "-n", "50", "-o", str(tmp_path / "b.npz")], tmp_path)
-    stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode != 0 and "bad.stl" in _one_line(stderr) and not (tmp_path / "b.npz").exists()
+    proc = subprocess.run([sys.executable, "-c", wrapper, "pack", str(bad), "-n", "50", "-o", str(tmp_path / "b.npz")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "bad.stl" in _one_line(proc.stderr) and not (tmp_path / "b.npz").exists()
     assert list((tmp_path / "tmp").iterdir()) == []  # the worker's folder removed both times
-    # the worker died with the command (its pid is gone from the process table or reaped)
+    # the worker died with the command
     assert not any(p.name.isdigit() and "packmesh.worker" in _cmdline(p) and str(tmp_path) in _environ(p)
                    for p in Path("/proc").iterdir())
+    # output that cannot be written is an error (as the interpreter's own exit makes it), a closed
+    # stdout is not
+    command = f"{sys.executable} -m packmesh quality {out}"
+    full = subprocess.run(["sh", "-c", f"{command} > /dev/full"], env=env, capture_output=True, text=True, timeout=120)
+    assert full.returncode == 120
+    closed = subprocess.run(["sh", "-c", f"{command} >&-"], env=env, capture_output=True, text=True, timeout=120)
+    assert closed.returncode == 0 and "Traceback" not in closed.stderr
 
 
 def _cmdline(p: Path) -> str:

@@ -235,14 +235,15 @@ class CellGrid:
     with one empty layer of cells around it."""
 
     def __init__(self, Q: np.ndarray, size: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None,
-                 points: int = 0):
+                 points: int = 0, most: int = 0):
         self.size, self.lo, self.dims = _layout(Q, size, lo, hi, points)
         self.order, self.start = _sort_cells(_cells(Q, self.lo, self.size, self.dims), self.dims)
         self.Qs = np.ascontiguousarray(Q[:, self.order])
-        # the most pairs one block of the last search found: a grid kept across searches (the
-        # boundary spheres') sizes each block's part by it, since its pairs crowd into the
-        # blocks of spheres near the wall, and the mean per block would overflow there
-        self.most = 0
+        # the most pairs one block of the last search found (``most``: that of the grid this one
+        # replaces): a grid kept across searches (the boundary spheres') sizes each block's part
+        # by it, since its pairs crowd into the blocks of spheres near the wall, and the mean per
+        # block would overflow there
+        self.most = most
 
     def pairs(
         self, P: np.ndarray, cutoff: float, expect: int = 0, same: bool = False
@@ -257,9 +258,12 @@ class CellGrid:
             return np.zeros(0, np.int32), np.zeros(0, np.int32)
         cp = None if same else _cells(P, self.lo, self.size, self.dims)
         blocks = -(-P.shape[1] // _SEARCH_BLOCK)
-        # the self search's blocks: runs of cells of about _SEARCH_BLOCK points each
-        bounds = np.searchsorted(self.start, np.arange(blocks + 1) * _SEARCH_BLOCK).astype(np.int64)
-        bounds[-1] = len(self.start) - 1
+        if cp is None:
+            # the self search's blocks: runs of cells of about _SEARCH_BLOCK points each (needles of
+            # the starts' own dtype, so that the search makes no int64 copy of them)
+            needles = np.arange(blocks + 1, dtype=self.start.dtype) * _SEARCH_BLOCK
+            bounds = np.searchsorted(self.start, needles).astype(np.int64)
+            bounds[-1] = len(self.start) - 1
         # each block's part of the lists (blocks differ)
         part = max(int(1.3 * expect / blocks), int(1.1 * self.most)) + 1024
         found = np.zeros(blocks, dtype=np.int64)
@@ -273,7 +277,7 @@ class CellGrid:
             if found.max() < part:  # each part's last slot is scratch while it overflows
                 self.most = int(found.max())
                 i, j = _joined(out_i, out_j, found)
-                del out_i, out_j  # 1.3 times the pairs: freed before the sort makes its copy
+                del out_i, out_j  # a part per block: freed before the sort makes its copy
                 return _by_first(i, j, P.shape[1]) if cp is None else (i, j)
             part = int(found.max()) + 1
 

@@ -302,7 +302,8 @@ class _Wall:
                     continue
                 grid = self.grids.get((a, w))
                 if grid is None or not 0.8 * grid.size <= cutoff <= grid.size:
-                    grid = self.grids[a, w] = CellGrid(W.P[w], cutoff, points=len(C.members[a]))
+                    grid = self.grids[a, w] = CellGrid(W.P[w], cutoff, points=len(C.members[a]),
+                                                       most=grid.most if grid else 0)
                 i, j = grid.pairs(np.ascontiguousarray(C.P[a][:, near]), cutoff, self.expect.get((a, w), 0))
                 self.expect[a, w] = len(i)
                 oi, oj = _within_reach(C.P[a], W.P[w], C.r[a], W.r[w], near[i], j, s, C.members[a], W.members[w])
@@ -389,7 +390,7 @@ class VerletLists:
             # the boundary spheres never move: their cells are sorted once, and again only
             # when the cutoff has outgrown the cells (pre-expansion) or shrunk well below them
             if self._bgrid is None or not 0.8 * self._bgrid.size <= cutoff <= self._bgrid.size:
-                self._bgrid = CellGrid(B, cutoff, points=X.shape[1])
+                self._bgrid = CellGrid(B, cutoff, points=X.shape[1], most=self._bgrid.most if self._bgrid else 0)
             self.bi, self.bj = self._bgrid.pairs(X, cutoff, expect_b)
         else:
             if self._wall is None:
