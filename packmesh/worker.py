@@ -20,6 +20,7 @@ Every such failure becomes a :class:`~packmesh.errors.GmshError` naming the file
 from __future__ import annotations
 
 import atexit
+import fcntl
 import io
 import json
 import os
@@ -148,8 +149,8 @@ class Worker:
     def start(self) -> None:
         self.close()
         self.folder = Path(tempfile.mkdtemp(prefix="packmesh-gmsh-"))
-        job_r, job_w = os.pipe()
-        reply_r, reply_w = os.pipe()
+        job_r, job_w = (_above_stdio(fd) for fd in os.pipe())
+        reply_r, reply_w = (_above_stdio(fd) for fd in os.pipe())
         memory = self.memory_limit if self.memory_limit is not None else int(_MEMORY_SHARE * available_memory())
         package = str(Path(__file__).resolve().parent)
         search = json.dumps([p for p in sys.path if p and os.path.isabs(p)])
@@ -268,6 +269,17 @@ class Worker:
         else:
             how = "gmsh stopped answering"
         return GmshError(f"{where}: {how} during the {phase}{detail}")
+
+
+def _above_stdio(fd: int) -> int:
+    """``fd``, or a copy of it numbered 3 or above (the original closed): where the process runs
+    with stdin, stdout or stderr closed, a pipe can get one of their numbers, and the child's
+    stdout, set to its log, would then replace the pipe's end."""
+    if fd > 2:
+        return fd
+    moved = fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 3)
+    os.close(fd)
+    return moved
 
 
 _worker: Worker | None = None

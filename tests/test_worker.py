@@ -416,6 +416,10 @@ def test_the_command_ends_without_the_teardown_and_leaves_nothing_behind(tmp_pat
     assert full.returncode == 120
     closed = subprocess.run(["sh", "-c", f"{command} >&-"], env=env, capture_output=True, text=True, timeout=120)
     assert closed.returncode == 0 and "Traceback" not in closed.stderr
+    # with stdout closed a pipe to the worker gets its number; the worker must still answer
+    info = f"{sys.executable} -m packmesh info {geometries / 'cube.geo'}"
+    closed = subprocess.run(["sh", "-c", f"{info} >&-"], env=env, capture_output=True, text=True, timeout=120)
+    assert closed.returncode == 0, closed.stderr
 
 
 def _cmdline(p: Path) -> str:
