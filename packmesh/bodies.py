@@ -15,6 +15,10 @@ from scipy.spatial import cKDTree
 from . import geometry
 from .errors import GeometryError
 
+# The body label of a point outside every outer shell, and of one inside a cavity.
+OUTSIDE = -1
+IN_CAVITY = -2
+
 
 def _shells(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The shells (vertex-connected parts) of the (T, 3) ``triangles`` on (N, 3) ``points``: the
@@ -51,9 +55,9 @@ def _innermost(points: np.ndarray, triangles: np.ndarray, shell: np.ndarray, vol
 
 def bodies_of(points: np.ndarray, triangles: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Which body each of the (T, 3) outward ``triangles`` on (N, 3) ``points`` and each of the
-    (Q, 3) ``queries`` belongs to: ((T,), (Q,)) body numbers from 0, -1 for a query outside
-    every outer shell or inside a cavity (of a surface of one shell, every query is in body 0:
-    the callers test the container's inside themselves).
+    (Q, 3) ``queries`` belongs to: ((T,), (Q,)) body numbers from 0, :data:`OUTSIDE` for a query
+    outside every outer shell and :data:`IN_CAVITY` for one inside a cavity (of a surface of one
+    shell, every query is in body 0: the callers test the container's inside themselves).
 
     A body is one outer shell (a vertex-connected part of the surface enclosing positive volume)
     with the cavities (shells of negative volume) that it encloses most tightly; a point belongs
@@ -71,7 +75,8 @@ def bodies_of(points: np.ndarray, triangles: np.ndarray, queries: np.ndarray) ->
     if np.any(shell_owner < 0) or np.any(volume[shell_owner] < 0.0):
         raise GeometryError("a cavity of the boundary triangles (a shell of negative volume) lies in no outer shell")
     _, body = np.unique(outer, return_inverse=True)
-    index = np.full(len(volume) + 1, -1, dtype=np.int64)  # index[-1]: outside every shell
+    index = np.full(len(volume) + 1, IN_CAVITY, dtype=np.int64)  # the shells left: cavities
+    index[-1] = OUTSIDE  # point_owner -1: in no shell
     index[outer] = body
     return index[shell_owner[shell]], index[point_owner]
 
@@ -84,11 +89,9 @@ def bodies(points: np.ndarray, triangles: np.ndarray, interior: np.ndarray) -> t
     inside a cavity, and for a cavity in no outer shell."""
     triangle_body, node_body = bodies_of(points, triangles, points[interior])
     if np.any(node_body < 0):
-        k = int(interior[np.argmax(node_body < 0)])
-        shell, volume = _shells(points, triangles)
-        own = np.full(1, -1)
-        where = ("outside every shell" if _innermost(points, triangles, shell, volume, points[k:k + 1], own)[0] < 0
-                 else "in a cavity")
+        first = int(np.argmax(node_body < 0))
+        k = int(interior[first])
+        where = "outside every shell" if node_body[first] == OUTSIDE else "in a cavity"
         raise GeometryError(f"interior node {k} at {points[k].tolist()} lies {where} of the boundary triangles")
     return triangle_body, node_body
 
@@ -97,7 +100,7 @@ def node_bodies(wall: geometry.Wall, points: np.ndarray, kind: np.ndarray) -> tu
     """((N,), B): the body of the closed ``wall`` (:func:`bodies_of`) that each of the (N, 3)
     ``points`` lies in, and the wall's number of bodies B. A boundary node (``kind`` 1) lies in
     that of its nearest wall triangle, an interior node in the innermost outer shell around it
-    (-1: outside every one, or in a cavity; with one body, every node is in body 0)."""
+    (:data:`OUTSIDE` or :data:`IN_CAVITY` where in none; with one body, every node is in body 0)."""
     from .wall_projection import wall_projector
 
     interior = np.flatnonzero(kind != 1)
