@@ -174,7 +174,7 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
             if trapped_share(t, a, facing, f * r_b, container.volume, fit_bound, layer) <= 0.5 * MAX_REMOVED_SHARE]
     fits_n = math.ceil(n / fits[0] ** 3) if fits and n_given else None
     more = f"-n {fits_n} or more" if fits_n else None
-    between = ("between the smooth walls" if smooth else "between the wall layers")
+    between = "between the smooth walls" if smooth else "between the wall layers"
     held = not smooth and trapped_share(t, a, facing, r_b, container.volume, _SMOOTH_FIT_RADII, 0.0) <= (
         0.5 * MAX_REMOVED_SHARE)
     smooth_hint = "; --wall smooth (no wall layers) holds these spheres" if held else ""

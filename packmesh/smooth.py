@@ -168,11 +168,11 @@ def finish(container: Container, plan, params, progress, clock, seed: int, repla
     phase clock."""
     from . import checks, pipeline
 
-    plan = checks.thick_enough(container, plan, np.random.default_rng(seed), replan, smooth=True)
+    rng = np.random.default_rng(seed)
+    plan = checks.thick_enough(container, plan, rng, replan, smooth=True)  # its checks leave rng's stream as it is
     container, chord, elements = reference_wall(container, RADIUS_MARGIN * smallest_wall_radius(container, plan))
     sw = SmoothWall.of(container.wall.vertices, container.wall.triangles)
     clock.lap("surface_mesh")
-    rng = np.random.default_rng(seed)
     walls = no_boundary()
     lattice = metrics.Lattice.inside(container, pipeline.sample_count(plan.n, 0))
     typical = float(np.median(plan.typical_radius(container.wall.vertices)))
