@@ -1,6 +1,6 @@
 """Where a packing's iterations go, and the quality they buy, over seeds.
 
-    python examples/iterations.py [GEOMETRY] [-n N] [--seeds 0,1,...,7]
+    python examples/iterations.py [GEOMETRY] [-n N] [--seeds 0,1,...,7] [--size SPEC] [--psd SPEC]
                                   [--set NAME=VALUE ...] [--against NAME=VALUE ...] [--json FILE]
 
 Packs GEOMETRY (default: the bundled cube) once per seed and prints, per seed and as the mean and
@@ -8,7 +8,8 @@ standard deviation over the seeds, the iterations of each stage of the "fire" ja
 ``stage_iterations``: the first relaxation at the pre-expansion's end, the shrink steps from
 above, the bisection of the jamming radius, everything after the first round of moves), the
 spheres moved, density (b), the bulk density, the mean coordination, the rattler fraction and the
-CPU seconds. ``--set`` changes :class:`~packmesh.packing.params.PackingParameters` fields for
+CPU seconds. ``--size`` and ``--psd`` pack graded or polydisperse spheres (as ``packmesh pack``
+takes them). ``--set`` changes :class:`~packmesh.packing.params.PackingParameters` fields for
 the run; ``--against`` packs the same seeds a second time with other fields, in the same
 command, and prints the difference of the means beside the first run's spread, which is how a
 change of the engine is judged: a quality figure that moves by less than its seed-to-seed
@@ -56,13 +57,14 @@ def parse_fields(items: list[str]) -> dict:
     return out
 
 
-def pack_seeds(geometry: Path, n: int, seeds: list[int], fields: dict) -> list[dict]:
-    """One row per seed: stage iterations, moves, quality and CPU seconds."""
+def pack_seeds(geometry: Path, n: int, seeds: list[int], fields: dict, sizes: dict | None = None) -> list[dict]:
+    """One row per seed: stage iterations, moves, quality and CPU seconds. ``sizes``: the
+    ``size`` and ``psd`` arguments of :func:`packmesh.pack` (None: equal spheres)."""
     params = PackingParameters(**fields)
     rows = []
     for seed in seeds:
         t = time.process_time()
-        report = packmesh.pack(geometry, n=n, seed=seed, params=params, boundary_nodes="wall").report
+        report = packmesh.pack(geometry, n=n, seed=seed, params=params, boundary_nodes="wall", **(sizes or {})).report
         if not report["converged"] or report["n_outside"]:
             raise SystemExit(f"iterations.py: seed {seed} did not converge cleanly")
         row = {"seed": seed, "iterations": report["iterations"], "moved": report["moved"],
@@ -118,6 +120,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("geometry", nargs="?", type=Path, default=CUBE)
     parser.add_argument("-n", type=int, default=3000)
     parser.add_argument("--seeds", default="0,1,2,3,4,5,6,7")
+    parser.add_argument("--size", help="a size field, as packmesh pack --size takes it")
+    parser.add_argument("--psd", help="a size distribution, as packmesh pack --psd takes it")
     parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE")
     parser.add_argument("--against", nargs="*", metavar="NAME=VALUE",
                         help="pack the same seeds again with these fields (on top of --set)")
@@ -125,15 +129,17 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     fields = parse_fields(args.set)
-    out = {"geometry": str(args.geometry), "n": args.n, "seeds": seeds, "set": fields,
-           "rows": pack_seeds(args.geometry, args.n, seeds, fields)}
-    print(table(f"{args.geometry.name}, n {args.n}, {' '.join(args.set) or 'defaults'}", out["rows"]))
+    sizes = {k: v for k, v in (("size", args.size), ("psd", args.psd)) if v is not None}
+    out = {"geometry": str(args.geometry), "n": args.n, "seeds": seeds, "set": fields, "sizes": sizes,
+           "rows": pack_seeds(args.geometry, args.n, seeds, fields, sizes)}
+    what = " ".join([*(f"--{k} {v}" for k, v in sizes.items()), *args.set]) or "defaults"
+    print(table(f"{args.geometry.name}, n {args.n}, {what}", out["rows"]))
     if args.against is not None:
         other = {**fields, **parse_fields(args.against)}
         out["against"] = other
-        out["against_rows"] = pack_seeds(args.geometry, args.n, seeds, other)
+        out["against_rows"] = pack_seeds(args.geometry, args.n, seeds, other, sizes)
         print()
-        print(table(f"{args.geometry.name}, n {args.n}, {' '.join(args.set + args.against)}", out["against_rows"]))
+        print(table(f"{args.geometry.name}, n {args.n}, {what} {' '.join(args.against)}", out["against_rows"]))
         print()
         print(compare(out["rows"], out["against_rows"]))
     if args.json:

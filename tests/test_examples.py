@@ -176,3 +176,14 @@ def test_iterations_stages_add_up_and_a_change_is_compared(capsys):
     assert [r["iterations"] for r in out["rows"]] != [r["iterations"] for r in out["against_rows"]]
     table = capsys.readouterr().out
     assert "| mean ± std |" in table and "| mean_coordination |" in table
+
+
+def test_iterations_of_a_graded_packing():
+    main = _example("iterations.py")["main"]
+    graded = main(["-n", "400", "--seeds", "0", "--size", "0.5 + 0.5 * x"])
+    uniform = main(["-n", "400", "--seeds", "0"])
+    row = graded["rows"][0]
+    assert graded["sizes"] == {"size": "0.5 + 0.5 * x"}
+    # the field reaches the packing: a graded run has no moves (equal spheres only) and other iterations
+    assert row["moved"] == 0 and row["after moves"] == 0
+    assert row["iterations"] != uniform["rows"][0]["iterations"] and 0.5 < row["packing_density"] < 0.64
