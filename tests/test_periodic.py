@@ -73,9 +73,13 @@ def test_a_pair_across_a_face_pushes_apart_through_the_image():
     pull = np.zeros((3, 3))
     forces.internal_pull_periodic(system.X, system.r, system.lists.i, system.lists.j, pull, system.walls.box)
     assert np.allclose(pull, force)
+    # the pair distances (of the plug and load checks) are through the image too
+    d, rs = system.pair_distances(np.array([0, 0, 1], dtype=np.int32), np.array([1, 2, 2], dtype=np.int32))
+    assert d == pytest.approx([0.1, math.hypot(0.95, 1.0), math.hypot(0.95, 1.0)]) and rs == pytest.approx(0.2)
     # without the box the two are far apart and nothing overlaps
     free = OverlapSystem.of(x, r, np.zeros((0, 3)), np.zeros(0), 0.5)
     assert free.forces()[2] == 0.0
+    assert free.pair_distances(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32))[0] == pytest.approx(1.9)
 
 
 def test_lists_wrap_the_centres_and_find_every_image_pair():

@@ -81,6 +81,21 @@ def image_offset(X: np.ndarray, a: int, b: int, box: np.ndarray) -> tuple[float,
             d2 - box[2] * np.floor(d2 / box[2] + 0.5))
 
 
+@nb.njit(**PJIT)
+def pair_distances(X: np.ndarray, r: np.ndarray, i: np.ndarray, j: np.ndarray, box: np.ndarray,
+                   d: np.ndarray, rs: np.ndarray) -> None:
+    """d (P,): the distances of the internal pairs (i, j) (minimum images in a periodic box of
+    edges ``box`` (3,); a container has ``box`` (0,)); rs (P,): their radius sums. One pass with
+    no temporaries: the NumPy gathers of the same distances hold five arrays of the pairs at once
+    (at a million spheres the largest transient of the run)."""
+    periodic = box.shape[0] == 3
+    for p in nb.prange(i.shape[0]):
+        a, b = i[p], j[p]
+        d0, d1, d2 = image_offset(X, a, b, box) if periodic else offset(X, a, b)
+        d[p] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        rs[p] = r[a] + r[b]
+
+
 @nb.njit(inline="always", **JIT)
 def add_pair(F: np.ndarray, a: int, b: int, w: float, d0: float, d1: float, d2: float) -> None:
     """Add w (d0, d1, d2) to F[:, a] and subtract it from F[:, b]."""

@@ -52,8 +52,7 @@ def contacts_and_load(system: OverlapSystem) -> tuple[np.ndarray, np.ndarray]:
     wall's (r - d) / r included)."""
     n, r = system.n, system.r
     lists = system.lists
-    d = np.sqrt(sum(e * e for e in system.offsets(lists.i, lists.j)))
-    rs = np.take(r, lists.i) + np.take(r, lists.j)
+    d, rs = system.pair_distances(lists.i, lists.j)
     touch = d < rs * (1.0 + _CONTACT_TOL)
     over = np.maximum(rs - d, 0.0) / rs
     z = np.bincount(lists.i[touch], minlength=n) + np.bincount(lists.j[touch], minlength=n)

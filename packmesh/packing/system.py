@@ -115,14 +115,12 @@ class OverlapSystem:
         """(3,) the edges of the periodic box, or None in a container."""
         return self.walls.box if len(self.walls.box) == 3 else None
 
-    def offsets(self, i: np.ndarray, j: np.ndarray) -> list[np.ndarray]:
-        """The offsets X[:, i] - X[:, j] of internal pairs (3 x (P,)), minimum images in a
-        periodic box."""
-        X, box = self.X, self.box
-        d = [np.take(X[k], i) - np.take(X[k], j) for k in range(3)]
-        if box is not None:
-            d = [d[k] - box[k] * np.floor(d[k] / box[k] + 0.5) for k in range(3)]
-        return d
+    def pair_distances(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distances (P,) of internal pairs (i, j), minimum images in a periodic box, and
+        their radius sums (P,)."""
+        d, rs = np.empty(len(i)), np.empty(len(i))
+        forces.pair_distances(self.X, self.r, i, j, self.walls.box, d, rs)
+        return d, rs
 
     @property
     def one_sided(self) -> bool:
@@ -262,8 +260,7 @@ class OverlapSystem:
         """
         n = self.n
         i, j = self.lists.i, self.lists.j
-        d = np.sqrt(sum(e * e for e in self.offsets(i, j)))
-        rs = np.take(self.r, i) + np.take(self.r, j)
+        d, rs = self.pair_distances(i, j)
         a = np.flatnonzero(d < rs)
         _, bd2, brs = self._boundary_geometry()
         b = np.flatnonzero(bd2 < brs * brs)
