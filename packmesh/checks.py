@@ -169,15 +169,17 @@ def check_thickness(container, n: int, radius, rng: np.random.Generator, n_given
     # the largest radii (a factor on them) at which the slabs too thin for them trap no more than
     # half the allowed share (half: the samples' noise stays below the margin, so that the check
     # passes there with any seed)
+    def holds(factor: float, radii: float, depth: float) -> bool:
+        """Whether the slabs trap at most half the allowed share at ``factor`` times the radii."""
+        return trapped_share(t, a, facing, factor * r_b, container.volume, radii, depth) <= 0.5 * MAX_REMOVED_SHARE
+
     factors = 2.0 ** (-np.arange(1, 241) / 48.0)  # down to 1/32 in steps of 1.5 %
-    fits = [f for f in factors
-            if trapped_share(t, a, facing, f * r_b, container.volume, fit_bound, layer) <= 0.5 * MAX_REMOVED_SHARE]
+    fits = [f for f in factors if holds(f, fit_bound, layer)]
     fits_n = math.ceil(n / fits[0] ** 3) if fits and n_given else None
     more = f"-n {fits_n} or more" if fits_n else None
     between = "between the smooth walls" if smooth else "between the wall layers"
-    held = not smooth and trapped_share(t, a, facing, r_b, container.volume, _SMOOTH_FIT_RADII, 0.0) <= (
-        0.5 * MAX_REMOVED_SHARE)
-    smooth_hint = "; --wall smooth (no wall layers) holds these spheres" if held else ""
+    smooth_hint = "; --wall smooth (no wall layers) holds these spheres" if not smooth and holds(
+        1.0, _SMOOTH_FIT_RADII, 0.0) else ""
     if local:
         need = bound * float(np.median(r_b[slab] if slab.any() else r_b))
         fit = (f"sizes {fits[0]:.2g} times these or less ({more}) would fit" if more else
