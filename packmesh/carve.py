@@ -42,6 +42,16 @@ _PEEL_PASSES = 3
 _PEEL_OFF_WALL = 0.02
 
 
+class ExposedNodes(GeometryError):
+    """The carve closes on every boundary node but leaves interior nodes on its surface: an
+    interior node beside a stretch of wall whose detail is finer than its boundary nodes.
+    ``nodes`` (k,): their indices."""
+
+    def __init__(self, message: str, nodes: np.ndarray):
+        super().__init__(message)
+        self.nodes = nodes
+
+
 def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
                    shift: np.ndarray | None = None) -> np.ndarray:
     """A closed outward surface triangulation (T, 3) on exactly the boundary nodes of (N, 3)
@@ -115,9 +125,12 @@ def _carved_faces(points: np.ndarray, kind: np.ndarray, container, where: str, t
     bad = int(np.count_nonzero(np.any(kind[faces] != 1, axis=1)))
     missing = int(np.count_nonzero(kind == 1) - len(np.unique(faces[np.all(kind[faces] == 1, axis=1)])))
     if bad or missing:
-        raise GeometryError(f"{where}: the boundary nodes do not close the node set ({bad} boundary faces of the "
-                            f"Delaunay mesh carved to the container touch an interior node, {missing} boundary "
-                            "nodes lie on none); the wall is sampled too coarsely for its interior nodes")
+        message = (f"{where}: the boundary nodes do not close the node set ({bad} boundary faces of the Delaunay "
+                   f"mesh carved to the container touch an interior node, {missing} boundary nodes lie on none); "
+                   "the wall is sampled too coarsely for its interior nodes")
+        if missing:
+            raise GeometryError(message)
+        raise ExposedNodes(message, np.unique(faces[kind[faces] != 1]))
     return faces
 
 

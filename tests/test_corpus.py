@@ -13,6 +13,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import packmesh
+from packmesh import node_export
 from packmesh.errors import PackmeshError
 
 EXAMPLE = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "cad_corpus.py"))
@@ -84,16 +85,36 @@ def test_multibody_with_thinned_boundary_nodes_is_tetrahedralised():
 
 
 TORUS = next((p for p in FILES if p.name == "torus.STL"), None)
+XYZ_CUBE = next((p for p in FILES if p.name == "20mm-xyz-cube.stl"), None)
 
 
 @pytest.mark.skipif(TORUS is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
 def test_torus_default_nodes_lie_inside_their_mended_triangles_and_mesh():
-    """torus.STL at -n 1000: the carve does not close, so the node set ships gmsh's triangles
-    mended by flips, chords that cut inside the thin ring's curved wall; the internal nodes that
-    lay between chord and wall are moved inside, and the mesh uses every node."""
-    packing = packmesh.pack(TORUS, 1000, seed=0)
+    """torus.STL at -n 2000: the carve does not close (an edge of four faces), so the node set
+    ships gmsh's triangles mended by flips, chords that cut inside the thin ring's curved wall;
+    the internal nodes that lay between chord and wall are moved inside, and the mesh uses every
+    node."""
+    packing = packmesh.pack(TORUS, 2000, seed=0)
     nodes = packing.nodes
     assert nodes.info["triangles"].startswith("gmsh") and nodes.info["n_moved_inside_triangles"] > 0
     mesh = packmesh.mesh_packing(packing)
     assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
     assert mesh.report["n_outside"] == 0
+
+
+@pytest.mark.skipif(TORUS is None, reason="the CAD corpus (shared/cad-corpus) is not beside the repository")
+@pytest.mark.parametrize("name, n", [("torus.STL", 1000), ("20mm-xyz-cube.stl", 3000)])
+def test_nodes_beside_chords_are_dropped_and_the_carve_meshes(name, n):
+    """The thin ring of torus.STL at -n 1000 and the engraved letters of 20mm-xyz-cube.stl at
+    -n 3000 are finer than the spacing: their boundary nodes chord across them, and a few
+    interior nodes lie on or just under the chords. Without those the carve closes, and the mesh
+    uses every node written, with no sliver below 5 degrees (the chords' apexes made them down
+    to 0.02 degrees)."""
+    packing = packmesh.pack(next(p for p in FILES if p.name == name), n, seed=0)
+    nodes = packing.nodes
+    assert nodes.info["triangles"] == node_export.CARVED
+    assert 0 < nodes.info["n_removed_exposed"] <= node_export._EXPOSED_SHARE * n
+    mesh = packmesh.mesh_packing(packing)
+    assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
+    assert len(mesh.points) == len(nodes.points)
+    assert mesh.report["min_dihedral"] > 5.0

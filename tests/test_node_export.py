@@ -282,3 +282,40 @@ def test_coincident_wall_nodes_merge_into_one(geometries):
     merged, count = node_export._merge_coincident(extra, 0.1)
     assert count == 2 and len(merged) == len(walls) - 1
     assert len(merged.triangles) == len(tri) - 2 and carve.unshared_edges(merged.triangles) == 0
+
+
+def _with_node_under_a_face(nodes, depth: float):
+    """``nodes`` with one interior node (first) ``depth`` inside the centroid of a surface
+    triangle, and the triangles re-indexed."""
+    from dataclasses import replace
+
+    tri = nodes.triangles[0]
+    centre = nodes.points[tri].mean(axis=0)
+    inward = -nodes.normal[tri].mean(axis=0)
+    point = centre + depth * inward / np.linalg.norm(inward)
+    return replace(nodes, points=np.concatenate([[point], nodes.points]), radius=np.r_[nodes.radius[0], nodes.radius],
+                   kind=np.r_[np.int8(0), nodes.kind], normal=np.concatenate([[[0.0, 0.0, 0.0]], nodes.normal]),
+                   surface_tag=np.r_[-1, nodes.surface_tag].astype(np.int32),
+                   physical_tag=np.r_[-1, nodes.physical_tag].astype(np.int32), triangles=nodes.triangles + 1,
+                   target_size=np.r_[nodes.target_size[0], nodes.target_size])
+
+
+def test_interior_nodes_beside_a_chord_are_dropped_for_the_carve(cube_packing, monkeypatch):
+    """An interior node under a surface triangle, nearer than _FACE_GAP spacings (beside wall
+    detail finer than the spacing, where the boundary nodes chord across it), is dropped and the
+    carve closes on the rest; a set without one is carved as it is; past the share allowed the
+    carve is refused (the export then keeps gmsh's triangles)."""
+    nodes, container = cube_packing.nodes, cube_packing.container
+    d = _spacing(cube_packing)
+    same, _, faces = node_export._carved(nodes, container, d, None)
+    assert same is nodes and "n_removed_exposed" not in same.info
+    near = _with_node_under_a_face(nodes, 0.1 * d)
+    out, _, faces = node_export._carved(near, container, d, None)
+    assert out.info["n_removed_exposed"] >= 1 and out.n_internal <= nodes.n_internal
+    assert not np.any(np.all(out.points[:, None] == near.points[0], axis=2))
+    assert carve.unshared_edges(faces) == 0 and np.all(out.kind[faces] == 1)
+    assert np.array_equal(np.unique(faces), np.flatnonzero(out.kind == 1))
+    assert len(node_export._under_faces(out, faces, d)) == 0
+    monkeypatch.setattr(node_export, "_EXPOSED_SHARE", 0.0)
+    with pytest.raises(packmesh.errors.GeometryError, match="interior node|carved surface"):
+        node_export._carved(near, container, d, None)
