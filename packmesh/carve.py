@@ -40,6 +40,14 @@ _PEEL_PASSES = 3
 # A cap is peeled only where its two inner faces lie off the wall by at most this share of its
 # longest edge more than its two boundary faces do (a curved wall's sagitta, not a cut edge).
 _PEEL_OFF_WALL = 0.02
+# The interior nodes the carve leaves on its surface (ExposedNodes) or within
+# _FACE_GAP spacings of it are dropped, at most _EXPOSED_ROUNDS rounds and _EXPOSED_SHARE of
+# them. 20mm-xyz-cube.stl at -n 3000 has one on the surface and 30 within 0.3 d beside its
+# engraved letters (the apexes of slivers down to 0.02 degrees on the chords across them); in
+# the bundled cube, bracket and gourd at -n 3000 no interior node is nearer than 0.66 d.
+_EXPOSED_ROUNDS = 3
+_EXPOSED_SHARE = 0.02
+_FACE_GAP = 0.3
 
 
 class ExposedNodes(GeometryError):
@@ -80,6 +88,45 @@ def carved_surface(points: np.ndarray, kind: np.ndarray, container, where: str,
             raise GeometryError(f"{where}: the boundary faces of the Delaunay mesh carved to the container are not "
                                 f"a manifold surface ({unshared} edges not shared by exactly two)")
     return faces
+
+
+def carved_surface_without_exposed(points: np.ndarray, kind: np.ndarray, container, where: str, spacing: float,
+                                   shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) bool the nodes of (N, 3) ``points`` kept and the :func:`carved_surface` (T, 3) on
+    the kept ones (indices among them): without the interior nodes the carve leaves on its
+    surface (:class:`ExposedNodes`) or within ``_FACE_GAP`` ``spacing`` of it, carved again
+    round by round, at most ``_EXPOSED_ROUNDS`` rounds and ``_EXPOSED_SHARE`` of the interior
+    nodes. Such a node lies beside wall detail finer than the spacing (engraved letters, say):
+    the boundary nodes chord across the detail, and the node is left outside the chords'
+    tetrahedra, or as the apex of a sliver on a chord. GeometryError as :func:`carved_surface`,
+    or once those limits are passed."""
+    keep = np.ones(len(points), bool)
+    limit = int(_EXPOSED_SHARE * np.count_nonzero(kind == 0))
+    for left in range(_EXPOSED_ROUNDS, -1, -1):
+        index = np.flatnonzero(keep)
+        sub, sub_kind = points[index], kind[index]
+        try:
+            faces = carved_surface(sub, sub_kind, container, where, None if shift is None else shift[index])
+        except ExposedNodes as exc:
+            drop = exc.nodes
+        else:
+            drop = _under_faces(sub, sub_kind, faces, _FACE_GAP * spacing)
+            if len(drop) == 0:
+                return keep, faces
+        if left == 0 or np.count_nonzero(~keep) + len(drop) > limit:
+            raise GeometryError(f"{where}: {len(drop)} interior nodes lie on the carved surface or within "
+                                f"{_FACE_GAP} spacings of it, after {np.count_nonzero(~keep)} dropped")
+        keep[index[drop]] = False
+    raise AssertionError("unreachable: the last round returns or raises")
+
+
+def _under_faces(points: np.ndarray, kind: np.ndarray, faces: np.ndarray, gap: float) -> np.ndarray:
+    """(k,) the interior nodes (``kind`` 0) of (N, 3) ``points`` within ``gap`` of the (T, 3)
+    surface ``faces``."""
+    inner = np.flatnonzero(kind == 0)
+    surface = geometry.Wall(points, faces, np.zeros(len(faces), np.int32))
+    foot, which = wall_projector(surface, points[inner], gap)(points[inner])
+    return inner[(which >= 0) & (np.linalg.norm(foot - points[inner], axis=1) < gap)]
 
 
 def _candidates(points: np.ndarray, kind: np.ndarray, container, where: str,

@@ -111,14 +111,6 @@ _FEATURE_TOLERANCE = 0.1
 # A surface triangle's centroid lies within this fraction of the spacing of the wall, but for
 # a chord across a feature (see _off_wall).
 _NEAR_WALL = 0.25
-# The interior nodes the carve leaves on its surface (packmesh.carve.ExposedNodes) or within
-# _FACE_GAP spacings of it are dropped, at most _EXPOSED_ROUNDS rounds and _EXPOSED_SHARE of
-# them. 20mm-xyz-cube.stl at -n 3000 has one on the surface and 30 within 0.3 d beside its
-# engraved letters (the apexes of slivers down to 0.02 degrees on the chords across them); in
-# the bundled cube, bracket and gourd at -n 3000 no interior node is nearer than 0.66 d.
-_EXPOSED_ROUNDS = 3
-_EXPOSED_SHARE = 0.02
-_FACE_GAP = 0.3
 # Boundary nodes closer than this many spacings after their relaxation are one node.
 _COINCIDENT = 0.1
 # An internal node outside the mended gmsh triangles goes this many spacings inside them.
@@ -327,12 +319,12 @@ def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.nd
     triangles were made for (their smallest angle drops from about 39 to 25 degrees on the
     bracket, 26 to 12 on its STL); where the carve does not close, gmsh's triangles stay, mended
     by Delaunay flips on the wall (:func:`packmesh.surface_flips.delaunay_flips`)."""
-    given = nodes
     try:
-        nodes, shift, faces = _carved(nodes, container, d, shift)
-        tags = _check_on_wall(nodes, faces, container, d)
+        keep, faces = carve.carved_surface_without_exposed(nodes.points, nodes.kind, container,
+                                                           str(container.source), d, shift)
+        kept = nodes if keep.all() else _without(nodes, keep, {"n_removed_exposed": int(np.count_nonzero(~keep))})
+        tags = _check_on_wall(kept, faces, container, d)
     except GeometryError as exc:
-        nodes = given  # gmsh's triangles are on every node: none is dropped for them
         if len(nodes.triangles) == 0:
             return replace(nodes, info={**nodes.info, "triangles": f"none ({exc})"})
         faces, flips = delaunay_flips(nodes.points, nodes.triangles, container.wall, d)
@@ -341,50 +333,7 @@ def _retriangulated(nodes: NodeSet, container: Container, d: float, shift: np.nd
                        triangle_surface=face_surfaces(points, faces, container.wall, d),
                        info={**nodes.info, "triangles": f"{GMSH_FLIPPED} ({flips} flips; {exc})",
                              "n_moved_inside_triangles": moved})
-    return replace(nodes, triangles=faces, triangle_surface=tags,
-                   info={**nodes.info, "triangles": CARVED})
-
-
-def _carved(nodes: NodeSet, container: Container, d: float,
-            shift: np.ndarray | None) -> tuple[NodeSet, np.ndarray | None, np.ndarray]:
-    """``nodes`` and their ``shift`` (N, 3) without the interior nodes the carve leaves on its
-    surface (:class:`packmesh.carve.ExposedNodes`) or within ``_FACE_GAP`` d of it, round by
-    round, at most ``_EXPOSED_ROUNDS`` rounds and ``_EXPOSED_SHARE`` of the interior nodes;
-    and the carved triangles (T, 3). Such a node lies beside wall detail finer than the spacing
-    (engraved letters, say): the boundary nodes chord across the detail, and the node is left
-    outside the chords' tetrahedra, or as the apex of a sliver on a chord. GeometryError as
-    :func:`packmesh.carve.carved_surface`, or once those limits are passed."""
-    limit = int(_EXPOSED_SHARE * nodes.n_internal)
-    dropped = 0
-    for left in range(_EXPOSED_ROUNDS, -1, -1):
-        try:
-            faces = carve.carved_surface(nodes.points, nodes.kind, container, str(container.source), shift)
-        except carve.ExposedNodes as exc:
-            if left == 0 or dropped + len(exc.nodes) > limit:
-                raise
-            drop = exc.nodes
-        else:
-            drop = _under_faces(nodes, faces, d)
-            if len(drop) == 0:
-                return nodes, shift, faces
-            if left == 0 or dropped + len(drop) > limit:
-                raise GeometryError(f"{container.source}: {len(drop)} interior nodes lie within {_FACE_GAP} "
-                                    "spacings of the carved surface")
-        dropped += len(drop)
-        keep = np.ones(len(nodes.points), bool)
-        keep[drop] = False
-        nodes = _without(nodes, keep, {"n_removed_exposed": dropped})
-        shift = None if shift is None else shift[keep]
-    raise AssertionError("unreachable: the last round returns or raises")
-
-
-def _under_faces(nodes: NodeSet, faces: np.ndarray, d: float) -> np.ndarray:
-    """(k,) the interior nodes within ``_FACE_GAP`` d of the (T, 3) surface ``faces``."""
-    inner = np.flatnonzero(nodes.kind == 0)
-    surface = Wall(nodes.points, faces, np.zeros(len(faces), np.int32))
-    foot, which = wall_projector(surface, nodes.points[inner], _FACE_GAP * d)(nodes.points[inner])
-    near = (which >= 0) & (np.linalg.norm(foot - nodes.points[inner], axis=1) < _FACE_GAP * d)
-    return inner[near]
+    return replace(kept, triangles=faces, triangle_surface=tags, info={**kept.info, "triangles": CARVED})
 
 
 def _without(nodes: NodeSet, keep: np.ndarray, info: dict) -> NodeSet:

@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import packmesh
-from packmesh import node_export
+from packmesh import carve, node_export
 from packmesh.errors import PackmeshError
 
 EXAMPLE = runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "cad_corpus.py"))
@@ -113,7 +113,7 @@ def test_nodes_beside_chords_are_dropped_and_the_carve_meshes(name, n):
     packing = packmesh.pack(next(p for p in FILES if p.name == name), n, seed=0)
     nodes = packing.nodes
     assert nodes.info["triangles"] == node_export.CARVED
-    assert 0 < nodes.info["n_removed_exposed"] <= node_export._EXPOSED_SHARE * n
+    assert 0 < nodes.info["n_removed_exposed"] <= carve._EXPOSED_SHARE * n
     mesh = packmesh.mesh_packing(packing)
     assert np.array_equal(np.unique(mesh.tets), np.arange(len(mesh.points)))
     assert len(mesh.points) == len(nodes.points)

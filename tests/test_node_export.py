@@ -307,15 +307,16 @@ def test_interior_nodes_beside_a_chord_are_dropped_for_the_carve(cube_packing, m
     carve is refused (the export then keeps gmsh's triangles)."""
     nodes, container = cube_packing.nodes, cube_packing.container
     d = _spacing(cube_packing)
-    same, _, faces = node_export._carved(nodes, container, d, None)
-    assert same is nodes and "n_removed_exposed" not in same.info
+    keep, _ = carve.carved_surface_without_exposed(nodes.points, nodes.kind, container, "cube", d)
+    assert keep.all()
     near = _with_node_under_a_face(nodes, 0.1 * d)
-    out, _, faces = node_export._carved(near, container, d, None)
-    assert out.info["n_removed_exposed"] >= 1 and out.n_internal <= nodes.n_internal
-    assert not np.any(np.all(out.points[:, None] == near.points[0], axis=2))
-    assert carve.unshared_edges(faces) == 0 and np.all(out.kind[faces] == 1)
-    assert np.array_equal(np.unique(faces), np.flatnonzero(out.kind == 1))
-    assert len(node_export._under_faces(out, faces, d)) == 0
-    monkeypatch.setattr(node_export, "_EXPOSED_SHARE", 0.0)
-    with pytest.raises(packmesh.errors.GeometryError, match="interior node|carved surface"):
-        node_export._carved(near, container, d, None)
+    keep, faces = carve.carved_surface_without_exposed(near.points, near.kind, container, "cube", d)
+    assert not keep[0] and 1 <= np.count_nonzero(~keep) <= carve._EXPOSED_SHARE * nodes.n_internal
+    assert np.all(keep[near.kind == 1])
+    points, kind = near.points[keep], near.kind[keep]
+    assert carve.unshared_edges(faces) == 0 and np.all(kind[faces] == 1)
+    assert np.array_equal(np.unique(faces), np.flatnonzero(kind == 1))
+    assert len(carve._under_faces(points, kind, faces, carve._FACE_GAP * d)) == 0
+    monkeypatch.setattr(carve, "_EXPOSED_SHARE", 0.0)
+    with pytest.raises(packmesh.errors.GeometryError, match="carved surface"):
+        carve.carved_surface_without_exposed(near.points, near.kind, container, "cube", d)
