@@ -38,7 +38,7 @@ from .boundary import BoundarySpheres
 from .boundary_nodes import feature_class, independent_set, surface_samples, thin_boundary
 from .errors import GeometryError, InputError
 from .geometry import Container, Wall
-from .metrics.nodes import voronoi_candidates
+from .metrics.nodes import InteriorCore, voronoi_candidates
 from .surface import close_representatives
 from .surface_flips import delaunay_flips, inside_triangles
 from .wall_projection import edge_projector, wall_projector
@@ -89,6 +89,12 @@ _VOID_CAP = 0.1
 _VOID_ROUNDS = 12
 _VOID_TRIANGULATE_EVERY = 3
 _VOID_SPREAD_ITERATIONS = 10
+# Then a node goes into each void of the interior core (as packmesh quality measures it) still
+# wider than "limit" d, the nodes within "around" d of it spread "iterations" steps, for at most
+# "rounds" rounds, kept where no void gets wider and no pair closer than "floor" d
+# (node_relax.fill_voids). The civil structure at the paper's count: interior h 0.838 -> 0.800 d,
+# 10 nodes added in 3 rounds, 2q as before (0.957 d).
+_FILL = {"limit": 0.8, "rounds": 6, "around": 3.5, "iterations": 100, "floor": 0.95}
 # gmsh's surface mesh is made at this median nearest-neighbour spacing over the interior
 # spacing d, and relaxed with a repulsion of range _SURFACE_RANGE d: measured on the cube
 # (examples/node_quality.py), 1.02 and 1.05 give the lowest whole-set mesh ratio with a
@@ -286,9 +292,13 @@ def export_nodes(
                                            _VOID_TRIANGULATE_EVERY)
         narrowed = node_relax.relax(narrowed, nodes.points, SPREAD * d, container, free, _SPREAD_ITERATIONS,
                                     clearance)
-        out = _finished(narrowed, radius, nodes, container, d, rng,
-                        {**info, "interior_relaxation": f"{relaxation}, {_VOID_ROUNDS} rounds shrinking the voids "
-                                                        f"wider than {_VOID} d"})
+        core = InteriorCore.of(container, np.concatenate([narrowed, nodes.points]), narrowed)
+        narrowed, filled = node_relax.fill_voids(narrowed, nodes.points, container, d, core, SPREAD * d, clearance,
+                                                 **_FILL)
+        out = _finished(narrowed, np.concatenate([radius, np.full(filled, float(np.mean(radius)))]), nodes,
+                        container, d, rng, {**info, "n_added_in_voids": filled, "interior_relaxation":
+                                            f"{relaxation}, {_VOID_ROUNDS} rounds shrinking the voids wider than "
+                                            f"{_VOID} d, nodes added in the core's wider than {_FILL['limit']} d"})
         if out.info["triangles"] == CARVED:
             return out
         # the carve may close on the nodes as the spread left them (a coarse set next to a re-entrant edge

@@ -9,8 +9,10 @@ triangulations", J. Comput. Math. 2004; Alliez et al., "Variational tetrahedral 
 SIGGRAPH 2005) move nodes into the voids; they also bring a few pairs closer, which a short
 repulsion just under d then spreads again. ODT moves every node by the mean of its voids, so
 the widest voids, which set the fill distance h, stay nearly as wide: :func:`shrink_voids` pulls
-the nodes around those alone toward their centres, a few rounds, the repulsion after each. The
-spheres themselves are left as packed; only the written nodes move.
+the nodes around those alone toward their centres, a few rounds, the repulsion after each; where
+a void of the interior core is still wider than the fill distance asked for (a thin member, whose
+nodes already sit at the repulsion's range), :func:`fill_voids` puts a node in it. The spheres
+themselves are left as packed; only the written nodes move.
 """
 
 from __future__ import annotations
@@ -32,6 +34,10 @@ _SKIN = 0.3
 # The wall's sample spacing for the clearance bound, and the bound's cap, in spacings.
 _CLEARANCE_SAMPLES = 0.5
 _CLEARANCE_CAP = 2.0
+# fill_voids keeps its nodes unless the whole set's fill distance grows by more than this many
+# spacings (the spread moves nodes that bound voids along the wall: the bracket at -n 3000 would
+# gain 0.056 d; the two-storey tower at -n 5000 0.0001 d).
+_FILL_SLACK = 0.01
 
 
 def displacement(rng: np.random.Generator, spacing: float, count: int) -> np.ndarray:
@@ -283,3 +289,60 @@ def shrink_voids(
         clearance.move(x, moved, x[moved] + move[moved], budget)
         x = relax(x, fixed, reach, container, free, iterations, clearance)
     return x
+
+
+def fill_voids(
+    centres: np.ndarray, fixed: np.ndarray, container: Container, spacing: float, core, reach: float,
+    clearance: Clearance | None = None, *, limit: float, rounds: int, around: float, iterations: int, floor: float,
+) -> tuple[np.ndarray, int]:
+    """The (n + k, 3) ``centres`` with k nodes added so that no void of the interior ``core``
+    (:class:`packmesh.metrics.nodes.InteriorCore`) is wider than ``limit`` ``spacing``, and k.
+    A round puts a node at the centre of each such empty ball, the widest first and one per
+    void (a centre within half a spacing of a chosen one is the same void), then spreads the
+    centres within ``around`` spacings of the new nodes by ``iterations`` steps of
+    :func:`relax` at range ``reach`` (which can open a void beside, for the next round). The
+    void rounds narrow the widest voids by pulling their nodes in, which a region whose nodes
+    already sit at the spread's range undoes; a node more fills it. The ``centres`` as given and
+    0 unless, within ``rounds`` rounds, the core's voids all get that narrow, no centre comes
+    closer to another or to a ``fixed`` (m, 3) node than before (or than ``floor`` spacings,
+    where that is less) and no point of the container (its Voronoi vertices and wall
+    samples, against the fixed nodes as well) gets farther from every node (by more than
+    :data:`_FILL_SLACK` spacings: the spread moves the nodes near the wall too)."""
+    x = centres
+    clearance = clearance or Clearance(container, spacing)
+    for done in range(rounds + 1):
+        where, radius = core.voids(x, container, limit * spacing)
+        if len(where) == 0:
+            break
+        if done == rounds:
+            return centres, 0
+        chosen: list[int] = []
+        for k in np.argsort(-radius, kind="stable"):
+            if all(np.linalg.norm(where[k] - where[c]) > 0.5 * spacing for c in chosen):
+                chosen.append(int(k))
+        new = where[chosen]
+        x = np.concatenate([x, new])
+        free = np.zeros(len(x), bool)
+        free[np.unique(np.concatenate(cKDTree(x).query_ball_point(new, around * spacing)))] = True
+        x = relax(x, fixed, reach, container, free, iterations, clearance)
+    if len(x) == len(centres):
+        return x, 0
+    before, after = (_spread(c, fixed, container, core) for c in (centres, x))
+    least = floor * spacing
+    closer = after[0] < min(before[0], least) or after[1] < min(before[1], least)
+    if closer or after[2] > before[2] + _FILL_SLACK * spacing:
+        return centres, 0
+    return x, len(x) - len(centres)
+
+
+def _spread(centres: np.ndarray, fixed: np.ndarray, container: Container, core) -> tuple[float, float, float]:
+    """The closest pair of the (n, 3) ``centres``, the closest of a centre to the ``fixed``
+    (m, 3) nodes, and the fill distance of both over the container (the largest distance from
+    a Voronoi vertex inside it, or from a wall sample of ``core``, to the nearest node)."""
+    from .metrics.nodes import voronoi_candidates
+
+    points = np.concatenate([centres, fixed])
+    candidates = np.concatenate([voronoi_candidates(points, container), core.tree.data])
+    return (float(cKDTree(centres).query(centres, k=2)[0][:, 1].min()),
+            float(cKDTree(fixed).query(centres)[0].min()) if len(fixed) else np.inf,
+            float(cKDTree(points).query(candidates)[0].max()))

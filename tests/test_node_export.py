@@ -320,3 +320,28 @@ def test_interior_nodes_beside_a_chord_are_dropped_for_the_carve(cube_packing, m
     monkeypatch.setattr(carve, "_EXPOSED_SHARE", 0.0)
     with pytest.raises(packmesh.errors.GeometryError, match="carved surface"):
         carve.carved_surface_without_exposed(near.points, near.kind, container, "cube", d)
+
+
+def test_a_void_of_the_core_wider_than_the_bound_is_filled(cube_packing):
+    """A node taken out of the middle of the cube's default node set leaves a void of the
+    interior core wider than 0.8 d: fill_voids puts a node there, after which no void of the
+    core is wider than 0.8 d, no two nodes are closer than 0.95 d (or than before, if that is
+    less) and the whole set's fill distance is no larger; with no rounds allowed the set is returned as it is."""
+    from packmesh import node_relax
+    from packmesh.metrics.nodes import InteriorCore
+
+    nodes, container = cube_packing.nodes, cube_packing.container
+    d = _spacing(cube_packing)
+    inner, fixed = nodes.points[nodes.kind == 0], nodes.points[nodes.kind == 1]
+    gap = np.delete(inner, np.argmin(np.linalg.norm(inner - 0.5, axis=1)), axis=0)
+    core = InteriorCore.of(container, np.concatenate([gap, fixed]), gap)
+    assert len(core.voids(gap, container, 0.8 * d)[0]) > 0
+    reach = node_export.SPREAD * d
+    filled, added = node_relax.fill_voids(gap, fixed, container, d, core, reach, **node_export._FILL)
+    assert added >= 1 and len(filled) == len(gap) + added
+    assert len(core.voids(filled, container, 0.8 * d)[0]) == 0
+    assert np.all(container.contains(filled))
+    before, after = (node_relax._spread(x, fixed, container, core) for x in (gap, filled))
+    assert min(after[:2]) >= min(0.95 * d, *before[:2]) and after[2] <= before[2]
+    same, none = node_relax.fill_voids(gap, fixed, container, d, core, reach, **{**node_export._FILL, "rounds": 0})
+    assert none == 0 and same is gap

@@ -75,6 +75,42 @@ def voronoi_candidates(
     return cc[container.contains(cc)]
 
 
+class InteriorCore:
+    """The interior core of a node set: the container farther from its wall than ``margin``,
+    the mean nearest-neighbour distance of the (n, 3) ``interior`` nodes (an interior node set
+    is not meant to cover the wall layer), the wall being its ``surface`` samples."""
+
+    def __init__(self, surface, interior: np.ndarray):
+        self.tree = cKDTree(np.unique(surface.points, axis=0))  # shared triangle edges repeat points
+        self.margin = float(nearest_neighbour_distance(interior).mean()) if len(interior) >= 2 else 0.0
+
+    @classmethod
+    def of(cls, container: Container, points: np.ndarray, interior: np.ndarray) -> InteriorCore:
+        """The core of the (n, 3) ``interior`` nodes of the (N, 3) ``points`` as
+        :func:`node_quality` measures it (its default wall sample spacing)."""
+        resolution = _SURFACE_RESOLUTION * float(np.median(nearest_neighbour_distance(points)))
+        return cls(surface_samples(container.wall, resolution), interior)
+
+    def inside(self, points: np.ndarray, depth: float | None = None) -> np.ndarray:
+        """(m,) bool: whether each of the (m, 3) ``points`` is farther than the margin (or
+        ``depth``) from the wall samples (a bounded query: far from a wall of samples an
+        unbounded one is slow)."""
+        depth = self.margin if depth is None else depth
+        return self.tree.query(points, distance_upper_bound=depth)[0] > depth
+
+    def voids(self, interior: np.ndarray, container: Container, min_radius: float = 0.0,
+              shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(K, 3) the Voronoi vertices of the (n, 3) ``interior`` nodes in the core and (K,) the
+        radius of each one's empty ball (its distance to the nearest node): where the interior
+        fill distance is; only the balls wider than ``min_radius``. ``shift``: as for
+        :func:`voronoi_candidates`."""
+        centres = voronoi_candidates(interior, container, shift, min_radius=min_radius)
+        centres = centres[self.inside(centres)]
+        radius = cKDTree(interior).query(centres)[0] if len(interior) else np.zeros(len(centres))
+        keep = radius > min_radius
+        return centres[keep], radius[keep]
+
+
 def spacing_statistics(points: np.ndarray) -> dict[str, float] | None:
     """Nearest-neighbour distance within the (n, 3) ``points``: min, mean, max, max/min, cv."""
     if len(points) < 2:
@@ -166,12 +202,10 @@ def node_quality(
     # Monte Carlo rather than a lattice: a lattice aliases with the layer of q-balls on a flat wall
     samples = container.sample(coverage_samples, np.random.default_rng(seed))
     ones = np.ones(len(samples))
-    wall_tree = cKDTree(np.unique(surface.points, axis=0))  # shared triangle edges repeat points
-    margin = float(nearest_neighbour_distance(interior).mean()) if len(interior) >= 2 else 0.0
-    core_candidates = voronoi_candidates(interior, container)
-    # a bounded query: far from a wall of sample points an unbounded nearest search is slow
-    core_candidates = core_candidates[wall_tree.query(core_candidates, distance_upper_bound=margin)[0] > margin]
-    core = wall_tree.query(samples, distance_upper_bound=margin)[0] > margin
+    core_of = InteriorCore(surface, interior)
+    core_candidates, _ = core_of.voids(interior, container)
+    core = core_of.inside(samples)
+    margin = core_of.margin
     return {
         "all": _group(points, np.concatenate([voronoi_candidates(points, container), surface.points]),
                       samples, ones, "container"),
