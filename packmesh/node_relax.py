@@ -304,8 +304,9 @@ def fill_voids(
     void rounds narrow the widest voids by pulling their nodes in, which a region whose nodes
     already sit at the spread's range undoes; a node more fills it. The ``centres`` as given and
     0 unless, within ``rounds`` rounds, the core's voids all get that narrow, no centre comes
-    closer to another or to a ``fixed`` (m, 3) node than before (or than ``floor`` spacings,
-    where that is less) and no point of the container (its Voronoi vertices and wall
+    closer to another or to a ``fixed`` (m, 3) node than before (or than ``floor`` spacings, or
+    for the fixed nodes than they come to each other, where that is less: the whole set's
+    separation stays) and no point of the container (its Voronoi vertices and wall
     samples, against the fixed nodes as well) gets farther from every node (by more than
     :data:`_FILL_SLACK` spacings: the spread moves the nodes near the wall too)."""
     x = centres
@@ -329,7 +330,9 @@ def fill_voids(
         return x, 0
     before, after = (_spread(c, fixed, container, core) for c in (centres, x))
     least = floor * spacing
-    closer = after[0] < min(before[0], least) or after[1] < min(before[1], least)
+    # against the fixed nodes: as close as they come to each other, where that is closer still
+    among = float(cKDTree(fixed).query(fixed, k=2)[0][:, 1].min()) if len(fixed) > 1 else least
+    closer = after[0] < min(before[0], least) or after[1] < min(before[1], least, among)
     if closer or after[2] > before[2] + _FILL_SLACK * spacing:
         return centres, 0
     return x, len(x) - len(centres)

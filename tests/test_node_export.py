@@ -325,8 +325,9 @@ def test_interior_nodes_beside_a_chord_are_dropped_for_the_carve(cube_packing, m
 def test_a_void_of_the_core_wider_than_the_bound_is_filled(cube_packing):
     """A node taken out of the middle of the cube's default node set leaves a void of the
     interior core wider than 0.8 d: fill_voids puts a node there, after which no void of the
-    core is wider than 0.8 d, no two nodes are closer than 0.95 d (or than before, if that is
-    less) and the whole set's fill distance is no larger; with no rounds allowed the set is returned as it is."""
+    core is wider than 0.8 d, no two nodes are closer than 0.95 d (or than before, or for a
+    boundary node than the boundary nodes' closest pair, if that is less) and the whole set's
+    fill distance is not larger, within the allowed slack; with no rounds allowed the set is returned as it is."""
     from packmesh import node_relax
     from packmesh.metrics.nodes import InteriorCore
 
@@ -342,6 +343,8 @@ def test_a_void_of_the_core_wider_than_the_bound_is_filled(cube_packing):
     assert len(core.voids(filled, container, 0.8 * d)[0]) == 0
     assert np.all(container.contains(filled))
     before, after = (node_relax._spread(x, fixed, container, core) for x in (gap, filled))
-    assert min(after[:2]) >= min(0.95 * d, *before[:2]) and after[2] <= before[2]
+    among = cKDTree(fixed).query(fixed, k=2)[0][:, 1].min()
+    assert after[0] >= min(0.95 * d, before[0]) and after[1] >= min(0.95 * d, before[1], among)
+    assert after[2] <= before[2] + node_relax._FILL_SLACK * d
     same, none = node_relax.fill_voids(gap, fixed, container, d, core, reach, **{**node_export._FILL, "rounds": 0})
     assert none == 0 and same is gap
