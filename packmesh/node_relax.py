@@ -23,6 +23,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from .boundary_nodes import surface_samples
 from .errors import GeometryError
 from .geometry import Container
+from .metrics.nodes import voronoi_candidates
 
 # Fraction of a pair's overlap (range - distance) each node of the pair takes per step.
 STEP = 0.3
@@ -342,8 +343,6 @@ def _spread(centres: np.ndarray, fixed: np.ndarray, container: Container, core) 
     """The closest pair of the (n, 3) ``centres``, the closest of a centre to the ``fixed``
     (m, 3) nodes, and the fill distance of both over the container (the largest distance from
     a Voronoi vertex inside it, or from a wall sample of ``core``, to the nearest node)."""
-    from .metrics.nodes import voronoi_candidates
-
     points = np.concatenate([centres, fixed])
     candidates = np.concatenate([voronoi_candidates(points, container), core.tree.data])
     return (float(cKDTree(centres).query(centres, k=2)[0][:, 1].min()),

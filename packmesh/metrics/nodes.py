@@ -91,12 +91,10 @@ class InteriorCore:
         resolution = _SURFACE_RESOLUTION * float(np.median(nearest_neighbour_distance(points)))
         return cls(surface_samples(container.wall, resolution), interior)
 
-    def inside(self, points: np.ndarray, depth: float | None = None) -> np.ndarray:
-        """(m,) bool: whether each of the (m, 3) ``points`` is farther than the margin (or
-        ``depth``) from the wall samples (a bounded query: far from a wall of samples an
-        unbounded one is slow)."""
-        depth = self.margin if depth is None else depth
-        return self.tree.query(points, distance_upper_bound=depth)[0] > depth
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(m,) bool: whether each of the (m, 3) ``points`` is farther than the margin from the
+        wall samples (a bounded query: far from a wall of samples an unbounded one is slow)."""
+        return self.tree.query(points, distance_upper_bound=self.margin)[0] > self.margin
 
     def voids(self, interior: np.ndarray, container: Container, min_radius: float = 0.0,
               shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
