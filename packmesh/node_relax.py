@@ -305,7 +305,7 @@ def fill_voids(
     void rounds narrow the widest voids by pulling their nodes in, which a region whose nodes
     already sit at the spread's range undoes; a node more fills it. The ``centres`` as given and
     0 unless, within ``rounds`` rounds, the core's voids all get that narrow, no centre comes
-    closer to another or to a ``fixed`` (m, 3) node than before (or than ``floor`` spacings, or
+    closer to another or to a ``fixed`` (m, 3) node than in the given set (or than ``floor`` spacings, or
     for the fixed nodes than they come to each other, where that is less: the whole set's
     separation stays) and no point of the container (its Voronoi vertices and wall
     samples, against the fixed nodes as well) gets farther from every node (by more than

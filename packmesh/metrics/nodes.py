@@ -96,17 +96,16 @@ class InteriorCore:
         wall samples (a bounded query: far from a wall of samples an unbounded one is slow)."""
         return self.tree.query(points, distance_upper_bound=self.margin)[0] > self.margin
 
-    def voids(self, interior: np.ndarray, container: Container, min_radius: float = 0.0,
-              shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def voids(self, interior: np.ndarray, container: Container,
+              min_radius: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(K, 3) the Voronoi vertices of the (n, 3) ``interior`` nodes in the core and (K,) the
         radius of each one's empty ball (its distance to the nearest node): where the interior
-        fill distance is; only the balls wider than ``min_radius``. ``shift``: as for
-        :func:`voronoi_candidates`."""
-        centres = voronoi_candidates(interior, container, shift, min_radius=min_radius)
+        fill distance is; only the balls wider than ``min_radius`` (:func:`voronoi_candidates`
+        keeps those)."""
+        centres = voronoi_candidates(interior, container, min_radius=min_radius)
         centres = centres[self.inside(centres)]
         radius = cKDTree(interior).query(centres)[0] if len(interior) else np.zeros(len(centres))
-        keep = radius > min_radius
-        return centres[keep], radius[keep]
+        return centres, radius
 
 
 def spacing_statistics(points: np.ndarray) -> dict[str, float] | None:
